@@ -1,0 +1,1 @@
+"""yardscan scanner: the onboard daemon that turns video into the trust-graph digital twin."""
