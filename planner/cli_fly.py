@@ -1,0 +1,216 @@
+"""`yard-plan fly OUTDIR`: fly the plan in OUTDIR on a PX4 vehicle (see `planner.fly`).
+
+`add_parser(subparsers)` registers the subcommand; `run(args)` returns the exit code. Errors
+other than an operator stop propagate as `PlannerError`s for `planner.cli` to turn into one
+line and an exit code (VehicleUnreachable → 3, bad plan or state file → 2, vehicle → 1).
+
+Ctrl-C once: finish the sortie in the air, land, then stop (exit 0; run again to continue).
+Ctrl-C twice: command RTL now, save the state and exit 130 (run again after the landing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from planner.errors import ParameterError
+from planner.flight_log import FLIGHT_LOG_NAME, FlightLog
+from planner.flight_state import STATE_NAME
+from planner.fly import (
+    Flight, FlightAborted, FlightStopped, FlightSummary, FlyOptions, Progress, StopControl,
+    plan_fingerprint,
+)
+from planner.plan_io import read_plan
+from planner.vehicle import connect_vehicle
+
+DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
+EXIT_ABORTED = 130
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "fly", help="fly a plan's sorties on a PX4 vehicle over MAVSDK",
+        description="Fly every sortie of OUTDIR/plan.json with recharges at the dock, "
+                    "resuming from OUTDIR/flight-state.json if present. Ctrl-C once: finish "
+                    "this sortie and stop; twice: RTL now, save the state and exit.")
+    p.add_argument("outdir", type=Path, metavar="OUTDIR", help="directory holding plan.json")
+    p.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
+                   help=f"MAVSDK connection URL (default {DEFAULT_CONNECT})")
+    p.add_argument("--charge-to", type=float, default=0.95, metavar="FRACTION",
+                   help="battery level to wait for before each sortie (default 0.95)")
+    p.add_argument("--connect-timeout-s", type=float, default=30.0, metavar="S",
+                   help="give up (exit 3) if no autopilot answers within this time (default 30)")
+    p.add_argument("--state", type=Path, default=None, metavar="FILE",
+                   help=f"flight state file (default OUTDIR/{STATE_NAME})")
+    p.add_argument("--from-sortie", type=int, default=1, metavar="N",
+                   help="start a fresh flight at plan sortie N (default 1; ignored on resume)")
+    p.add_argument("--warmup-s", type=float, default=10.0, metavar="S",
+                   help="vehicle seconds to wait after home, position and armable are first "
+                        "reported, before arming (default 10)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="upload, download and compare every sortie; do not arm")
+    # `planner.cli` dispatches on `handler`; `run` is the name the brief promised.
+    p.set_defaults(run=run, handler=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 0.0 < args.charge_to <= 1.0:
+        raise ParameterError(f"--charge-to must lie in (0, 1], got {args.charge_to}")
+    if args.connect_timeout_s <= 0 or args.warmup_s < 0:
+        raise ParameterError("--connect-timeout-s must be positive and --warmup-s >= 0")
+    outdir: Path = args.outdir
+    plan_path = outdir / "plan.json"
+    plan = read_plan(plan_path)
+    if not 1 <= args.from_sortie <= len(plan.sorties):
+        raise ParameterError(f"--from-sortie {args.from_sortie} outside 1..{len(plan.sorties)}")
+    options = FlyOptions(charge_to=args.charge_to, warmup_margin_s=args.warmup_s,
+                         dry_run=args.dry_run)
+    state_path = args.state or outdir / STATE_NAME
+    progress = TqdmProgress()
+    control = StopControl()
+    try:
+        summary = asyncio.run(_fly(args, plan, plan_fingerprint(plan_path), state_path, options,
+                                   control, progress))
+    except FlightStopped as exc:
+        progress.close()
+        print(f"yard-plan fly: {exc}", file=sys.stderr)
+        return 0
+    except FlightAborted as exc:
+        progress.close()
+        print(f"yard-plan fly: {exc}", file=sys.stderr)
+        return EXIT_ABORTED
+    finally:
+        progress.close()
+    print(format_summary(summary))
+    return 0
+
+
+async def _fly(args: argparse.Namespace, plan: Any, plan_id: str, state_path: Path,
+               options: FlyOptions, control: StopControl, progress: TqdmProgress
+               ) -> FlightSummary:
+    loop = asyncio.get_running_loop()
+
+    def interrupted() -> None:
+        control.interrupt()
+        progress.note("Ctrl-C: RTL now, saving the state" if control.abort.is_set() else
+                      "Ctrl-C: finishing this sortie, then stopping (Ctrl-C again: RTL now)")
+
+    loop.add_signal_handler(signal.SIGINT, interrupted)
+    try:
+        async with connect_vehicle(args.connect, args.connect_timeout_s) as vehicle:
+            progress.note(f"plan {args.outdir / 'plan.json'}: {len(plan.sorties)} sorties, "
+                          f"{plan.length_m / 1000:.2f} km, {plan.energy_wh:.1f} Wh on a "
+                          f"{plan.battery.capacity_wh:g} Wh pack (reserve "
+                          f"{plan.battery.reserve:.0%}); connected on {args.connect}")
+            with FlightLog(args.outdir / FLIGHT_LOG_NAME) as flog:
+                flight = Flight(plan, plan_id, vehicle, state_path, flog, options, control,
+                                progress, plan_dir=args.outdir)
+                return await flight.run(args.from_sortie)
+    finally:
+        loop.remove_signal_handler(signal.SIGINT)
+
+
+def format_summary(s: FlightSummary) -> str:
+    if s.dry_run:
+        return (f"dry run: {s.sorties_planned} sorties uploaded, read back and identical; "
+                "the vehicle was not armed")
+    ratio = f" ({s.energy_used_wh / s.energy_planned_wh:.0%} of plan)" \
+        if s.energy_planned_wh > 0 else ""
+    return "\n".join([
+        f"flight {'complete' if s.complete else 'stopped'}",
+        f"  sorties:     {s.sorties_flown} flown, {s.sorties_planned} planned, "
+        f"{s.replans} replans",
+        f"  flown:       {s.length_m / 1000:.2f} km",
+        f"  energy:      {s.energy_used_wh:.1f} Wh used, {s.energy_planned_wh:.1f} Wh planned"
+        + ratio,
+        f"  time:        {_hms(s.vehicle_time_s)} vehicle, {_hms(s.wall_time_s)} wall",
+    ])
+
+
+def _hms(seconds: float) -> str:
+    m, sec = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m planner.cli_fly OUTDIR …`: the subcommand on its own, with `planner.cli`'s
+    error handling, for use before (and besides) its wiring into `yard-plan`."""
+    import logging
+
+    from planner.cli import exit_code
+    from planner.errors import PlannerError
+
+    parser = argparse.ArgumentParser(prog="yard-plan")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["fly", *(sys.argv[1:] if argv is None else argv)])
+    logging.basicConfig(level=logging.WARNING, format="yard-plan: %(levelname)s: %(message)s",
+                        stream=sys.stderr)
+    try:
+        return run(args)
+    except PlannerError as exc:
+        print(f"yard-plan: error: {exc}", file=sys.stderr)
+        return exit_code(exc)
+
+
+class TqdmProgress:
+    """One tqdm bar on stderr: waypoints of the sortie in the air, or the charge."""
+
+    REFRESH_S = 0.5
+
+    def __init__(self) -> None:
+        self._bar: tqdm | None = None
+        self._key: tuple[str, int, int] | None = None
+        self._shown_at = 0.0
+
+    def update(self, p: Progress) -> None:
+        charging = p.phase == "charging"
+        total = 100 if charging else max(p.waypoints, 1)
+        key = (p.phase if p.phase in ("charging", "waiting") else "fly", p.sortie, total)
+        if key != self._key or self._bar is None:
+            self.close()
+            desc = f"sortie {p.sortie}/{p.sorties}"
+            desc += {"charging": " charging", "waiting": " waiting"}.get(p.phase, "")
+            self._bar = tqdm(total=total, desc=desc, file=sys.stderr, unit="%" if charging
+                             else "wp", dynamic_ncols=True, mininterval=0.5, leave=False)
+            self._key = key
+        bar = self._bar
+        done = round((p.battery or 0.0) * 100) if charging else p.waypoint
+        bar.n = min(done, total)
+        post = {"batt": f"{p.battery * 100:.0f}%" if p.battery is not None else "?"}
+        if charging and p.charge_to is not None:
+            post["to"] = f"{p.charge_to * 100:.0f}%"
+        if p.home_m is not None:
+            post["dock"] = f"{p.home_m:.0f}m"
+        if p.eta_s is not None:
+            post["eta"] = f"{int(p.eta_s) // 60}:{int(p.eta_s) % 60:02d}"
+        if p.message:
+            post["wait"] = p.message
+        if p.phase == "returning":
+            post["mode"] = "RTL"
+        bar.set_postfix(post, refresh=False)
+        now = time.monotonic()
+        if now - self._shown_at >= self.REFRESH_S:
+            self._shown_at = now
+            bar.refresh()
+
+    def note(self, message: str) -> None:
+        tqdm.write(message, file=sys.stderr)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+            self._key = None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1107 @@
+"""The flight executor: fly every sortie of a plan on a PX4 vehicle, and never lose progress.
+
+`Flight(plan, …, vehicle, …).run()` runs this loop until the whole route is flown:
+
+1. **Ready.** Wait until the vehicle is connected, has home and a global position, reports
+   armable, and then for a warm-up margin of vehicle time (real PX4 SITL accepted arming right
+   after estimator alignment, then detected a false takeoff and sat in LAND; a margin of ~10 s
+   made it reliable). Wait for the battery to reach `charge_to` at the dock.
+2. **Upload.** Turn the next sortie into mission items (`planner.mission`: the same items as
+   `sortie-NN.plan`, ending with NAV_LAND on the dock after the planned obstacle-free return,
+   which is what the planner's energy budget counts — PX4's RTL would first climb to
+   RTL_RETURN_ALT), fit them to MIS_DIST_1WP (see `fit_first_waypoint`), upload them with
+   MissionRaw, download them again and compare.
+3. **Fly.** Arm, start, and follow MISSION_ITEM_REACHED (de-duplicated: PX4 repeats the last
+   one about once a second) and MISSION_CURRENT (which fills the gaps after a link loss). After
+   every reached waypoint the flight state is written atomically (`planner.flight_state`) and
+   a line is appended to `flight-log.jsonl` (`planner.flight_log`).
+4. **Watch the battery.** From telemetry, integrate the plan's energy model over the flown track
+   and compare it with what the battery reports: their ratio (`energy_scale`) scales the
+   estimate of the energy needed to return home from where the vehicle is (PX4's RTL: climb
+   to RTL_RETURN_ALT, straight line home, descend). When the remaining energy falls below that
+   need plus the reserve — and finishing the planned sortie would dip more than
+   `RESERVE_TOLERANCE` into the reserve — command RTL.
+5. **Land.** Wait for the landing and the disarm. A sortie cut short (by us, by the operator or
+   by PX4's own failsafe) gets its remainder — from the interrupted swath, backed off by the
+   plan's overlap — replanned into new sorties with the planner's own splitter and the
+   energy model scaled by the observed consumption.
+
+Resuming: when the state file names an active sortie, `Flight.run` first works out what the
+vehicle is doing (flying that mission, returning, or landed) and continues from there.
+
+Stopping (`StopControl`): one interrupt finishes the current sortie and stops; a second one
+commands RTL at once, saves the state and stops (`FlightAborted`).
+
+Everything that does not touch the vehicle is a pure function at the top of this module.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import hashlib
+import logging
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from planner import flight_state as fs
+from planner.energy import EnergyModel, horizontal_energy_wh, power_w, vertical_energy_wh
+from planner.errors import (
+    InfeasiblePlan, ParameterError, PlanFileError, PlannerError, UploadRejected, VehicleError,
+)
+from planner.flight_log import FlightLog
+from planner.flight_state import FlightState, SortieSpec
+from planner.frame import LocalFrame
+from planner.mission import MissionItem, sortie_mission_items
+from planner.model import XY, Plan, Route, Sortie
+from planner.plan_io import sortie_file_name
+from planner.route import PathFinder
+from planner.sorties import route_of, split_route
+from planner.vehicle import MISSION_STATE_COMPLETE, Vehicle, VehicleStatus
+
+log = logging.getLogger(__name__)
+
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+POSITIONAL_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF})
+# MAVLink frames that mean the same to PX4 (float vs int coordinates).
+_FRAME_ALIASES = {5: 0, 6: 3, 11: 10}
+
+DEFAULT_RTL_RETURN_ALT_M = 30.0
+MIS_DIST_1WP_FILL = 0.8  # inserted transit waypoints are spaced at 80 % of MIS_DIST_1WP
+MAX_APPROACH_M = 2000.0  # a vehicle farther than this from the first waypoint is not at the dock
+MIN_MODELLED_WH = 0.2  # below this, the observed/modelled ratio is noise: keep the prior
+ENERGY_SCALE_BOUNDS = (0.5, 5.0)
+AIRBORNE_ALT_M = 0.3  # below this relative altitude an armed vehicle counts as on the ground
+WAYPOINT_MATCH_M = 0.5
+# A sortie that can still finish its planned path home may dip this far (fraction of capacity)
+# into the reserve rather than be cut short just before its end.
+RESERVE_TOLERANCE = 0.02
+
+
+class FlightAborted(PlannerError):
+    """The operator interrupted twice: RTL was commanded and the state saved."""
+
+
+class FlightStopped(PlannerError):
+    """The operator asked to stop after the current sortie, and it has landed."""
+
+
+# -- pure core ------------------------------------------------------------------------------
+
+
+def fresh_reached(last_seq: int, seqs: Iterable[int]) -> list[int]:
+    """The sequence numbers in `seqs` that move progress forward, in order.
+
+    PX4 repeats MISSION_ITEM_REACHED for the last item about once a second; a repeat, or any
+    seq at or below one already handled, is dropped.
+    """
+    out = []
+    for seq in seqs:
+        if seq > last_seq:
+            out.append(seq)
+            last_seq = seq
+    return out
+
+
+def map_items_to_waypoints(items: Sequence[MissionItem], sortie: Sortie, frame: LocalFrame
+                           ) -> list[int | None]:
+    """For each mission item, the index in `sortie.waypoints` it flies to (None: no waypoint).
+
+    NAV_WAYPOINT items are matched to the sortie's waypoints in order by position, so items the
+    executor inserted (MIS_DIST_1WP transits) map to None.
+    """
+    out: list[int | None] = []
+    nxt = 0
+    for item in items:
+        idx = None
+        if item.command == MAV_CMD_NAV_WAYPOINT:
+            x, y = _item_xy(item, frame)
+            for j in range(nxt, len(sortie.waypoints)):
+                w = sortie.waypoints[j]
+                if math.hypot(w.x_m - x, w.y_m - y) <= WAYPOINT_MATCH_M:
+                    idx, nxt = j, j + 1
+                    break
+        out.append(idx)
+    return out
+
+
+def _item_xy(item: MissionItem, frame: LocalFrame) -> XY:
+    x, y = frame.to_local(item.y / 1e7, item.x / 1e7)
+    return float(x), float(y)
+
+
+def _frame_key(frame: int) -> int:
+    return _FRAME_ALIASES.get(frame, frame)
+
+
+def _close(a: float, b: float) -> bool:
+    if math.isnan(a) or math.isnan(b):
+        return math.isnan(a) and math.isnan(b)
+    return math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-3)
+
+
+def mission_mismatch(sent: Sequence[MissionItem], stored: Sequence[MissionItem]) -> str | None:
+    """Why the mission read back from the vehicle differs from the one sent (None: it matches).
+
+    Coordinates must match exactly (they are integers); floats within float32 rounding. The
+    frame and the position are compared only for items that have a position.
+    """
+    if len(sent) != len(stored):
+        return f"{len(sent)} items sent, {len(stored)} stored"
+    for a, b in zip(sent, stored, strict=True):
+        if a.seq != b.seq or a.command != b.command:
+            return f"item {a.seq}: command {a.command} sent, {b.command} stored at seq {b.seq}"
+        if a.command in POSITIONAL_COMMANDS:
+            if _frame_key(a.frame) != _frame_key(b.frame):
+                return f"item {a.seq}: frame {a.frame} sent, {b.frame} stored"
+            if (a.x, a.y) != (b.x, b.y) or not _close(a.z, b.z):
+                return f"item {a.seq}: position differs"
+        params = ((a.param1, b.param1), (a.param2, b.param2), (a.param3, b.param3),
+                  (a.param4, b.param4))
+        if a.command != MAV_CMD_NAV_RETURN_TO_LAUNCH and not all(_close(p, q) for p, q in params):
+            return f"item {a.seq}: parameters differ"
+    return None
+
+
+def mission_fingerprint(items: Sequence[MissionItem]) -> str:
+    """A digest of what a mission flies, stable across upload/download rounding."""
+    h = hashlib.sha256()
+    for i in items:
+        h.update(f"{i.command}:{i.x}:{i.y}:{round(float(i.z), 1)};".encode())
+    return h.hexdigest()[:16]
+
+
+def fit_first_waypoint(items: Sequence[MissionItem], vehicle_xy: XY, frame: LocalFrame,
+                       max_dist_m: float | None) -> tuple[list[MissionItem], int]:
+    """Make the mission pass PX4's MIS_DIST_1WP check from where the vehicle stands.
+
+    PX4 refuses to start a mission whose first waypoint lies farther than MIS_DIST_1WP from
+    the vehicle. If it does, the takeoff is moved to the vehicle's position and transit
+    waypoints at the first waypoint's altitude are inserted on the straight line towards it,
+    spaced at 80 % of MIS_DIST_1WP. Returns the new items (renumbered) and how many were
+    inserted. Raises `VehicleError` if the vehicle is farther than `MAX_APPROACH_M`.
+    """
+    items = list(items)
+    if not max_dist_m or max_dist_m <= 0:
+        return items, 0
+    first = next((k for k, i in enumerate(items) if i.command == MAV_CMD_NAV_WAYPOINT), None)
+    if first is None:
+        return items, 0
+    fx, fy = _item_xy(items[first], frame)
+    dist_m = math.hypot(fx - vehicle_xy[0], fy - vehicle_xy[1])
+    if dist_m <= max_dist_m:
+        return items, 0
+    if dist_m > MAX_APPROACH_M:
+        raise VehicleError(f"the vehicle is {dist_m:.0f} m from the sortie's first waypoint "
+                           f"(MIS_DIST_1WP {max_dist_m:.0f} m): is it at the dock?")
+    n = math.ceil(dist_m / (max_dist_m * MIS_DIST_1WP_FILL)) - 1
+    lon, lat = frame.to_wgs84(vehicle_xy[0], vehicle_xy[1])
+    vx, vy = round(float(lat) * 1e7), round(float(lon) * 1e7)
+    inserted = []
+    for k in range(1, n + 1):
+        t = k / (n + 1)
+        ilon, ilat = frame.to_wgs84(vehicle_xy[0] + (fx - vehicle_xy[0]) * t,
+                                    vehicle_xy[1] + (fy - vehicle_xy[1]) * t)
+        inserted.append(dataclasses.replace(items[first], x=round(float(ilat) * 1e7),
+                                            y=round(float(ilon) * 1e7)))
+    out = []
+    for k, item in enumerate(items):
+        if k == first:
+            out.extend(inserted)
+        if item.command == MAV_CMD_NAV_TAKEOFF:
+            item = dataclasses.replace(item, x=vx, y=vy)
+        out.append(item)
+    return [dataclasses.replace(i, seq=s) for s, i in enumerate(out)], n
+
+
+def return_energy_wh(model: EnergyModel, distance_m: float, altitude_m: float,
+                     rtl_return_alt_m: float, speed_m_s: float) -> float:
+    """Energy for PX4's RTL from here: climb to RTL_RETURN_ALT if lower, fly home, descend."""
+    climb_m = max(rtl_return_alt_m - altitude_m, 0.0)
+    cruise_alt_m = max(altitude_m, rtl_return_alt_m)
+    return (vertical_energy_wh(model, climb_m)
+            + horizontal_energy_wh(model, distance_m, speed_m_s)
+            + vertical_energy_wh(model, -cruise_alt_m))
+
+
+def scaled_model(model: EnergyModel, scale: float) -> EnergyModel:
+    """The energy model with every power term multiplied by `scale`."""
+    return dataclasses.replace(model, hover_w=model.hover_w * scale,
+                               drag_w_s2_m2=model.drag_w_s2_m2 * scale,
+                               mass_kg=model.mass_kg * scale)
+
+
+@dataclass(frozen=True)
+class TrackEnergy:
+    """The plan's energy model integrated over the flown track, in vehicle time."""
+
+    modelled_wh: float = 0.0
+    length_m: float = 0.0
+    last: tuple[float, float, float, float] | None = None  # (t_s, x_m, y_m, alt_m)
+
+
+def track_energy(acc: TrackEnergy, model: EnergyModel, t_s: float, xy: XY, alt_m: float,
+                 airborne: bool) -> TrackEnergy:
+    """Add one telemetry sample. Power counts only while airborne (armed or in the air)."""
+    sample = (t_s, xy[0], xy[1], alt_m)
+    if acc.last is None or t_s <= acc.last[0]:
+        return dataclasses.replace(acc, last=sample) if acc.last is None else acc
+    dt = t_s - acc.last[0]
+    d_m = math.hypot(xy[0] - acc.last[1], xy[1] - acc.last[2])
+    if not airborne:
+        return dataclasses.replace(acc, last=sample)
+    wh = power_w(model, d_m / dt, (alt_m - acc.last[3]) / dt) * dt / 3600.0
+    return TrackEnergy(acc.modelled_wh + wh, acc.length_m + d_m, sample)
+
+
+def observed_scale(observed_wh: float | None, modelled_wh: float, prior: float) -> float:
+    """Observed / modelled consumption, or `prior` while too little has been flown to tell."""
+    if observed_wh is None or modelled_wh < MIN_MODELLED_WH:
+        return prior
+    lo, hi = ENERGY_SCALE_BOUNDS
+    return min(max(observed_wh / modelled_wh, lo), hi)
+
+
+def coverage_done(sortie: Sortie, last_reached: int) -> bool:
+    """Whether only dock legs remain after waypoint `last_reached`."""
+    return all(w.route_index is None and w.kind == "transit"
+               for w in sortie.waypoints[last_reached + 1:])
+
+
+def last_full_swath(sortie: Sortie, last_reached: int) -> int | None:
+    """The last swath whose both ends (or its end after a resume point) were reached."""
+    best = None
+    wps = sortie.waypoints[: last_reached + 1]
+    for a, b in zip(wps, wps[1:]):
+        if a.swath is not None and a.swath == b.swath:
+            best = b.swath
+    return best
+
+
+def remainder_route(route: Route, sortie: Sortie, last_reached: int, stop_xy: XY | None,
+                    overlap_m: float) -> Route | None:
+    """The unflown rest of the plan's `route` after a sortie stopped early (None: nothing left).
+
+    The rest starts at the first route waypoint the sortie did not reach. If the leg into it
+    sweeps a swath, the remainder starts on that leg: where the vehicle stopped (`stop_xy`,
+    projected on the leg) backed off by `overlap_m`, or, if the vehicle never flew the leg,
+    at the leg's start.
+    """
+    wps = sortie.waypoints
+    nxt = next((i for i in range(last_reached + 1, len(wps)) if wps[i].route_index is not None),
+               None)
+    if nxt is None:
+        return None
+    r = wps[nxt].route_index
+    assert r is not None
+    if r == 0 or not route.is_sweep_leg(r - 1):
+        return route.tail(r)
+    prev = wps[nxt - 1] if nxt > 0 else None
+    on_leg = prev is not None and prev.swath == wps[nxt].swath and prev.kind == "sweep"
+    leg_start = prev.xy if on_leg else route.waypoints[r - 1].xy
+    if on_leg and nxt - 1 == last_reached and stop_xy is not None:
+        start = _back_off(leg_start, wps[nxt].xy, stop_xy, overlap_m)
+    elif on_leg and nxt - 1 > last_reached and prev.route_index is None:
+        start = prev.xy  # an unreached resume point of an earlier replan
+    else:
+        start = leg_start
+    if math.hypot(start[0] - route.waypoints[r - 1].xy[0],
+                  start[1] - route.waypoints[r - 1].xy[1]) < 1e-6:
+        return route.tail(r - 1)
+    return route.tail(r, start_xy=start)
+
+
+def _back_off(a: XY, b: XY, p: XY, overlap_m: float) -> XY:
+    """The projection of `p` on segment a→b, moved `overlap_m` back towards a (not past it)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    length = math.hypot(dx, dy)
+    if length == 0:
+        return a
+    along = ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length
+    along = min(max(along, 0.0), length) - overlap_m
+    t = max(along, 0.0) / length
+    return (a[0] + dx * t, a[1] + dy * t)
+
+
+def remaining_sortie_m(sortie: Sortie, last_reached: int, xy: XY) -> float:
+    """Horizontal distance left in the sortie from `xy`, through its unreached waypoints."""
+    rest = [w.xy for w in sortie.waypoints[last_reached + 1:]]
+    total, here = 0.0, xy
+    for p in rest:
+        total += math.hypot(p[0] - here[0], p[1] - here[1])
+        here = p
+    return total
+
+
+# -- the imperative shell -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FlyOptions:
+    charge_to: float = 0.95
+    warmup_margin_s: float = 10.0  # vehicle seconds after home, position and armable
+    dry_run: bool = False
+    tick_s: float = 0.1  # wall seconds between looks at the telemetry
+    stale_s: float = 3.0  # wall seconds without telemetry before the link counts as lost
+    link_timeout_s: float = 120.0  # wall seconds of link loss before giving up (state is kept)
+    ready_timeout_s: float = 4 * 3600.0  # wall seconds for readiness and charging
+    sortie_time_factor: float = 3.0  # a sortie may take this × its planned vehicle time + 300 s
+    arm_attempts: int = 3
+    arm_retry_s: float = 1.0  # wall seconds between arming attempts
+
+
+@dataclass(frozen=True)
+class Progress:
+    """One look at the flight, for the display."""
+
+    phase: str  # "connecting" | "waiting" | "charging" | "flying" | "returning" | "done"
+    sortie: int = 0
+    sorties: int = 0
+    waypoint: int = 0
+    waypoints: int = 0
+    battery: float | None = None
+    charge_to: float | None = None
+    home_m: float | None = None
+    eta_s: float | None = None
+    message: str = ""
+
+
+class ProgressSink(Protocol):
+    def update(self, progress: Progress) -> None: ...
+
+    def note(self, message: str) -> None: ...
+
+
+class NullProgress:
+    def update(self, progress: Progress) -> None:
+        pass
+
+    def note(self, message: str) -> None:
+        log.info("%s", message)
+
+
+class StopControl:
+    """Operator interrupts: the first finishes the sortie and stops, the second RTLs now."""
+
+    def __init__(self) -> None:
+        self.requests = 0
+        self.abort = asyncio.Event()
+
+    def interrupt(self) -> None:
+        self.requests += 1
+        if self.requests >= 2:
+            self.abort.set()
+
+    @property
+    def stop_after_sortie(self) -> bool:
+        return self.requests >= 1
+
+
+@dataclass(frozen=True)
+class FlightSummary:
+    complete: bool
+    sorties_planned: int
+    sorties_flown: int
+    replans: int
+    length_m: float
+    energy_used_wh: float
+    energy_planned_wh: float
+    vehicle_time_s: float
+    wall_time_s: float
+    dry_run: bool = False
+    reason: str = ""
+
+
+@dataclass
+class _SortieRun:
+    """What the follow loop learns about the active sortie (not persisted: rebuilt on resume)."""
+
+    items: list[MissionItem]
+    seq_map: list[int | None]
+    last_seq: int = -1
+    airborne: bool = False
+    stop_xy: XY | None = None
+    track: TrackEnergy = TrackEnergy()
+    start_vehicle_time_s: float | None = None
+    vehicle_step_s: float = 0.0  # vehicle time between two looks at the telemetry
+    started_at_s: float = 0.0  # wall time the mission was started (0: resumed, trust all)
+    seen_mission: bool = False  # mission mode seen airborne in this sortie
+    consumed_wh: float = 0.0  # what the battery counter says this sortie used
+    prev_consumed_wh: float | None = None
+    last_vehicle_time_s: float | None = None
+
+
+class Flight:
+    """One run of `yard-plan fly`: owns the state file, the flight log and the vehicle."""
+
+    def __init__(self, plan: Plan, plan_id: str, vehicle: Vehicle, state_path: Path,
+                 flight_log: FlightLog, options: FlyOptions, control: StopControl,
+                 progress: ProgressSink, plan_dir: Path | None = None) -> None:
+        self.plan = plan
+        self.plan_id = plan_id
+        self.plan_dir = plan_dir  # where sortie-NN.plan files live, checked by the dry run
+        self.vehicle = vehicle
+        self.state_path = state_path
+        self.flog = flight_log
+        self.options = options
+        self.control = control
+        self.progress = progress
+        self.frame = plan.yard.frame
+        self.state: FlightState | None = None
+        self.rtl_return_alt_m = DEFAULT_RTL_RETURN_ALT_M
+        self.mis_dist_1wp_m: float | None = None
+        self._finder: PathFinder | None = None
+        self._plan_index = {_xy_key(w.xy): k for k, w in enumerate(plan.route.waypoints)}
+        self._warm = False
+        self._no_progress = 0
+        self._t0_wall = time.monotonic()
+        self._t0_vehicle: float | None = None
+
+    # -- entry ---------------------------------------------------------------------------
+
+    async def run(self, from_sortie: int = 1) -> FlightSummary:
+        if not 1 <= from_sortie <= len(self.plan.sorties):
+            raise ParameterError(
+                f"--from-sortie {from_sortie} outside 1..{len(self.plan.sorties)}")
+        await self._wait_telemetry()
+        st = self.vehicle.status()
+        self._t0_vehicle = st.vehicle_time_s
+        await self._read_params()
+        self.progress.note(
+            f"vehicle: {st.flight_mode}, {'armed' if st.armed else 'disarmed'}, battery "
+            f"{_pct(st.battery_remaining)}, {self._distance_to_dock_m(st):.0f} m from the dock; "
+            f"MIS_DIST_1WP {_num(self.mis_dist_1wp_m)} m, RTL_RETURN_ALT "
+            f"{self.rtl_return_alt_m:.0f} m")
+        if self.options.dry_run:
+            return await self._dry_run(from_sortie)
+        self.state = self._load_or_start(from_sortie)
+        if self.state.active is not None:
+            await self._resume()
+        while not self.state.finished:
+            if self.control.stop_after_sortie:
+                raise FlightStopped(self._stop_message())
+            await self._fly_next()
+        self.flog.write("flight_end", complete=True, reason="done")
+        return self._summary(complete=True, reason="done")
+
+    def _load_or_start(self, from_sortie: int) -> FlightState:
+        saved = fs.load_state(self.state_path)
+        if saved is not None:
+            if saved.plan_id != self.plan_id:
+                raise fs.FlightStateError(
+                    f"{self.state_path} belongs to another plan; remove it to start over")
+            if from_sortie != 1:
+                log.warning("--from-sortie ignored: resuming the saved flight state")
+            self.progress.note(f"resuming: {len(saved.done)} sorties done, "
+                               f"{len(saved.pending) + (saved.active is not None)} to go")
+            return saved
+        state = fs.initial_state(self.plan_id, self.plan.route, self.plan.sorties, from_sortie)
+        self._save(state)
+        return state
+
+    def _save(self, state: FlightState) -> None:
+        self.state = state
+        fs.save_state(self.state_path, state)
+
+    async def _read_params(self) -> None:
+        rtl = await self.vehicle.get_param_float("RTL_RETURN_ALT")
+        if rtl is not None and rtl > 0:
+            self.rtl_return_alt_m = rtl
+        self.mis_dist_1wp_m = await self.vehicle.get_param_float("MIS_DIST_1WP")
+
+    # -- waiting -------------------------------------------------------------------------
+
+    async def _wait_telemetry(self) -> None:
+        """Until position, landed state, flight mode and the vehicle clock have been heard."""
+        async with asyncio.timeout(self.options.link_timeout_s):
+            while True:
+                st = self.vehicle.status()
+                if st.has_position and st.vehicle_time_s is not None \
+                        and st.landed_state != "unknown" and st.flight_mode != "unknown":
+                    return
+                await self.vehicle.wait_update(1.0)
+
+    async def _wait_ready(self, sortie_no: int) -> None:
+        """Connected, home, global position, armable (+ warm-up), and charged to `charge_to`."""
+        opts = self.options
+        ready_since: float | None = None
+        charge_from: float | None = None
+        t_charge0: float | None = None
+        async with asyncio.timeout(opts.ready_timeout_s):
+            while True:
+                await asyncio.sleep(opts.tick_s)
+                self._check_abort_on_ground()
+                st = self.vehicle.status()
+                fresh = time.monotonic() - st.received_monotonic_s < opts.stale_s
+                healthy = st.connected and fresh and st.home_ok and st.global_position_ok \
+                    and st.armable and not st.armed and st.landed
+                now = st.vehicle_time_s or 0.0
+                if not healthy:
+                    ready_since = None
+                elif ready_since is None:
+                    ready_since = now
+                warm = self._warm or (ready_since is not None
+                                      and now - ready_since >= opts.warmup_margin_s)
+                battery = st.battery_remaining
+                charged = battery is not None and battery >= opts.charge_to - 1e-9
+                if charge_from is None and battery is not None and not charged:
+                    charge_from, t_charge0 = battery, now
+                phase = "charging" if (battery is not None and not charged) else "waiting"
+                self.progress.update(Progress(
+                    phase=phase, sortie=sortie_no, sorties=self._sorties_known(),
+                    battery=battery, charge_to=opts.charge_to,
+                    message="" if healthy else self._not_ready_reason(st, fresh)))
+                if healthy and warm:
+                    self._warm = True
+                if healthy and warm and charged:
+                    if charge_from is not None:
+                        self.flog.write("charge", **{"from": charge_from, "to": battery},
+                                        duration_s=round(now - (t_charge0 or now), 1),
+                                        vehicle_time_s=now)
+                    return
+
+    @staticmethod
+    def _not_ready_reason(st: VehicleStatus, fresh: bool) -> str:
+        for ok, what in ((st.connected and fresh, "no link"), (st.home_ok, "no home"),
+                         (st.global_position_ok, "no global position"),
+                         (not st.armed, "armed"), (st.landed, "not landed"),
+                         (st.armable, "not armable")):
+            if not ok:
+                return what
+        return ""
+
+    def _check_abort_on_ground(self) -> None:
+        if self.control.abort.is_set():
+            raise FlightAborted("interrupted twice on the ground: state saved")
+        if self.control.stop_after_sortie:
+            raise FlightStopped(self._stop_message())
+
+    def _stop_message(self) -> str:
+        left = self.state.sorties_known - len(self.state.done) if self.state else 0
+        return f"stopped on request with {left} sorties left; run again to continue"
+
+    # -- one sortie ----------------------------------------------------------------------
+
+    def _mission_for(self, spec: SortieSpec) -> tuple[list[MissionItem], list[int | None]]:
+        items = sortie_mission_items(spec.sortie, self.frame, self.plan.yard.dock_xy,
+                                     self.plan.speed_m_s, self.plan.altitude_m, end="land")
+        st = self.vehicle.status()
+        if st.has_position:
+            here = self._xy(st.lat_deg, st.lon_deg)  # type: ignore[arg-type]
+            items, inserted = fit_first_waypoint(items, here, self.frame, self.mis_dist_1wp_m)
+            if inserted:
+                self.progress.note(f"sortie {spec.number}: first waypoint beyond MIS_DIST_1WP "
+                                   f"({self.mis_dist_1wp_m:.0f} m): inserted {inserted} "
+                                   "transit waypoint(s)")
+        return items, map_items_to_waypoints(items, spec.sortie, self.frame)
+
+    async def _upload_verified(self, items: Sequence[MissionItem]) -> None:
+        await self.vehicle.upload_mission(items)
+        stored = await self.vehicle.download_mission()
+        why = mission_mismatch(items, stored)
+        if why is not None:
+            raise UploadRejected(f"the mission read back differs from the one uploaded: {why}")
+
+    async def _fly_next(self) -> None:
+        assert self.state is not None
+        spec = self.state.pending[0]
+        await self._wait_ready(spec.number)
+        items, seq_map = self._mission_for(spec)
+        await self._upload_verified(items)
+        st = self.vehicle.status()
+        consumed, battery = st.battery_consumed_wh, st.battery_remaining
+        self._save(fs.start_sortie(self.state, mission_fingerprint(items), consumed, battery))
+        self.flog.write("sortie_start", sortie=spec.number, of=self._sorties_known(),
+                        origin=spec.origin, plan_sortie=spec.plan_index, items=len(items),
+                        seq_to_waypoint=[self._plan_waypoint(spec.sortie, j) for j in seq_map],
+                        battery=battery, vehicle_time_s=st.vehicle_time_s)
+        self.progress.note(f"sortie {spec.number}/{self._sorties_known()}: "
+                           f"{len(spec.waypoints)} waypoints, battery {_pct(battery)}")
+        try:
+            await self._arm()
+        except VehicleError:
+            self._save(fs.restart_active(self.state))
+            raise
+        self._save(fs.set_phase(self.state, "armed"))
+        try:
+            await self.vehicle.start_mission()
+        except VehicleError:
+            self._save(fs.restart_active(self.state))  # it never took off
+            raise
+        self._save(fs.set_phase(self.state, "flying"))
+        run = _SortieRun(items=items, seq_map=seq_map, prev_consumed_wh=consumed,
+                         started_at_s=time.monotonic())
+        self.vehicle.take_track()  # the track before take-off is not part of this sortie
+        await self._follow(run)
+
+    async def _arm(self) -> None:
+        for attempt in range(1, self.options.arm_attempts + 1):
+            try:
+                await self.vehicle.arm()
+                return
+            except VehicleError as exc:
+                if attempt == self.options.arm_attempts:
+                    raise
+                log.warning("arming failed (%s); retrying", exc)
+                await asyncio.sleep(self.options.arm_retry_s)
+
+    def _plan_waypoint(self, sortie: Sortie, j: int | None) -> int | None:
+        """The index in the plan's route of the sortie's waypoint `j` (None: not a plan point)."""
+        if j is None or sortie.waypoints[j].route_index is None:
+            return None
+        return self._plan_index.get(_xy_key(sortie.waypoints[j].xy))
+
+    def _sorties_known(self) -> int:
+        return self.state.sorties_known if self.state else len(self.plan.sorties)
+
+    def _xy(self, lat: float, lon: float) -> XY:
+        x, y = self.frame.to_local(lon, lat)
+        return float(x), float(y)
+
+    def _distance_to_dock_m(self, st: VehicleStatus) -> float:
+        x, y = self._xy(st.lat_deg, st.lon_deg)  # type: ignore[arg-type]
+        dock = self.plan.yard.dock_xy
+        return math.hypot(x - dock[0], y - dock[1])
+
+    def _home_xy(self, st: VehicleStatus) -> XY:
+        if st.home_lat_deg is not None and st.home_lon_deg is not None:
+            return self._xy(st.home_lat_deg, st.home_lon_deg)
+        return self.plan.yard.dock_xy
+
+    # -- following -----------------------------------------------------------------------
+
+    async def _follow(self, run: _SortieRun) -> None:
+        """Follow the active sortie until the vehicle has landed and disarmed."""
+        assert self.state is not None and self.state.active is not None
+        opts = self.options
+        spec = self.state.active.sortie
+        planned_s = spec.sortie.duration_s * opts.sortie_time_factor + 300.0
+        lost_since: float | None = None
+        async with asyncio.timeout(planned_s + opts.link_timeout_s * 4 + 600.0):
+            while True:
+                await asyncio.sleep(opts.tick_s)
+                st = self.vehicle.status()
+                now_wall = time.monotonic()
+                if now_wall - st.received_monotonic_s > opts.stale_s or not st.connected:
+                    if lost_since is None:
+                        lost_since = now_wall
+                        self.flog.write("link", up=False, sortie=spec.number)
+                        self.progress.note("link lost: the vehicle keeps flying its mission")
+                    elif now_wall - lost_since > opts.link_timeout_s:
+                        raise VehicleError(
+                            f"no telemetry for {opts.link_timeout_s:.0f} s; the vehicle keeps "
+                            "its mission; run again to resume")
+                    if self.control.abort.is_set():
+                        raise FlightAborted("interrupted twice while the link is down: "
+                                            "state saved, vehicle not commanded")
+                    continue
+                if lost_since is not None:
+                    lost_since = None
+                    self.flog.write("link", up=True, sortie=spec.number)
+                    self.progress.note("link back")
+                self._take_progress(run, st)
+                if st.armed or st.in_air:
+                    run.airborne = True
+                xy = self._xy(st.lat_deg, st.lon_deg) if st.has_position else None
+                self._account(run, st)
+                if st.vehicle_time_s is not None:
+                    if run.start_vehicle_time_s is None:
+                        run.start_vehicle_time_s = st.vehicle_time_s
+                    if run.last_vehicle_time_s is not None:
+                        step = st.vehicle_time_s - run.last_vehicle_time_s
+                        run.vehicle_step_s = 0.8 * run.vehicle_step_s + 0.2 * max(step, 0.0)
+                    run.last_vehicle_time_s = st.vehicle_time_s
+                    if st.vehicle_time_s - run.start_vehicle_time_s > planned_s:
+                        raise VehicleError(f"sortie {spec.number} overran its time "
+                                           f"({planned_s:.0f} s of vehicle time)")
+                if self.control.abort.is_set() and self.state.active.phase != "returning":
+                    await self._command_rtl(run, st, xy, "operator")
+                    raise FlightAborted("interrupted twice: RTL commanded, state saved; "
+                                        "run again to continue after landing")
+                if self.control.abort.is_set():
+                    raise FlightAborted("interrupted twice while returning: state saved")
+                self._watch_mode(run, st, xy)
+                await self._watch_battery(run, st, xy)
+                self._show(run, st, xy)
+                if run.airborne and not st.armed and st.landed:
+                    self._catch_up_finished(run, st)
+                    self._land(run, st)
+                    return
+
+    def _account(self, run: _SortieRun, st: VehicleStatus) -> None:
+        """Integrate the model over the new track samples; add up the battery's consumption."""
+        powered = st.armed or st.in_air
+        for s in self.vehicle.take_track():
+            xy = self._xy(s.lat_deg, s.lon_deg)
+            prev_alt = run.track.last[3] if run.track.last is not None else 0.0
+            airborne = powered and max(s.relative_alt_m, prev_alt) > AIRBORNE_ALT_M
+            run.track = track_energy(run.track, self.plan.energy, s.vehicle_time_s, xy,
+                                     s.relative_alt_m, airborne)
+        c = st.battery_consumed_wh
+        if c is not None:
+            if run.prev_consumed_wh is not None:
+                # The counter restarts when the pack is swapped or fully charged.
+                run.consumed_wh += c - run.prev_consumed_wh if c >= run.prev_consumed_wh else c
+            run.prev_consumed_wh = c
+
+    def _current_is_ours(self, run: _SortieRun, st: VehicleStatus) -> bool:
+        """Whether MISSION_CURRENT describes this sortie's mission, not the previous one's."""
+        return st.mission_seq is not None and st.mission_current_at_s > run.started_at_s \
+            and st.mission_total in (None, len(run.items))
+
+    def _take_progress(self, run: _SortieRun, st: VehicleStatus) -> None:
+        assert self.state is not None and self.state.active is not None
+        seqs = self.vehicle.take_reached()
+        if st.flight_mode == "mission" and self.state.active.phase == "flying" \
+                and self._current_is_ours(run, st):
+            seqs.append(st.mission_seq - 1)  # type: ignore[operator]  # all before it is done
+        for seq in fresh_reached(run.last_seq, seqs):
+            if seq >= len(run.items):
+                continue
+            first_new = run.last_seq + 1
+            run.last_seq = seq
+            for s in range(first_new, seq + 1):
+                self._reached_item(run, s, st, inferred=s != seq)
+
+    def _catch_up_finished(self, run: _SortieRun, st: VehicleStatus) -> None:
+        """After a landing we did not watch (link loss, restart): did the mission complete?"""
+        assert self.state is not None and self.state.active is not None
+        if self.state.active.rtl_reason is not None or not self._current_is_ours(run, st):
+            return
+        if st.mission_state == MISSION_STATE_COMPLETE or st.mission_seq >= len(run.items) - 1:  # type: ignore[operator]
+            last = len(run.items) - 1
+            if last > run.last_seq:
+                first_new = run.last_seq + 1
+                run.last_seq = last
+                for s in range(first_new, last + 1):
+                    self._reached_item(run, s, st, inferred=True)
+
+    def _reached_item(self, run: _SortieRun, seq: int, st: VehicleStatus, inferred: bool) -> None:
+        assert self.state is not None and self.state.active is not None
+        j = run.seq_map[seq]
+        spec = self.state.active.sortie
+        if j is not None:
+            self._save(fs.reach(self.state, j))
+        w = spec.waypoints[j] if j is not None else None
+        self.flog.write("item_reached", sortie=spec.number, seq=seq,
+                        waypoint=self._plan_waypoint(spec.sortie, j),
+                        sortie_waypoint=j, kind=w.kind if w else None,
+                        swath=w.swath if w else None, lat=st.lat_deg, lon=st.lon_deg,
+                        battery=st.battery_remaining, inferred=inferred,
+                        vehicle_time_s=st.vehicle_time_s)
+
+    def _watch_mode(self, run: _SortieRun, st: VehicleStatus, xy: XY | None) -> None:
+        """Notice PX4 returning on its own: the mission's end, or its battery failsafe."""
+        assert self.state is not None and self.state.active is not None
+        active = self.state.active
+        if st.flight_mode == "mission" and run.airborne:
+            run.seen_mission = True
+        # A mode left over from the previous sortie (PX4 keeps RTL after landing) is no news.
+        if active.phase != "flying" or not run.seen_mission:
+            return
+        if st.flight_mode not in ("return_to_launch", "land"):
+            return
+        done = coverage_done(active.sortie.sortie, active.last_reached)
+        reason = None if done else "vehicle"
+        run.stop_xy = xy
+        self._save(fs.set_phase(self.state, "returning", rtl_reason=reason))
+        if reason:
+            self._log_rtl(run, st, reason, None, None)
+            self.progress.note(f"sortie {active.sortie.number}: the vehicle returned on its own "
+                               f"({st.flight_mode}); the remainder will be replanned")
+
+    async def _watch_battery(self, run: _SortieRun, st: VehicleStatus, xy: XY | None) -> None:
+        assert self.state is not None and self.state.active is not None
+        active = self.state.active
+        if active.phase != "flying" or st.flight_mode != "mission" or xy is None:
+            return
+        if st.battery_remaining is None or coverage_done(active.sortie.sortie, active.last_reached):
+            return
+        scale = self._scale(run, st)
+        need_wh, remaining_wh, reserve_wh = self._energy_budget(st, xy, scale)
+        need_wh += self._lookahead_wh(run, scale)
+        if remaining_wh >= need_wh + reserve_wh:
+            return
+        # Returning now is due, unless finishing the sortie (whose path ends at the dock) is
+        # no dearer: then cutting it short a few metres before its end would gain nothing.
+        finish_wh = self._finish_wh(active, st, xy, scale)
+        tolerance_wh = RESERVE_TOLERANCE * self.plan.battery.capacity_wh
+        if remaining_wh - reserve_wh + tolerance_wh >= finish_wh:
+            return
+        self.progress.note(f"sortie {active.sortie.number}: {remaining_wh:.1f} Wh left, "
+                           f"{need_wh:.1f} Wh needed to return + {reserve_wh:.1f} Wh "
+                           "reserve: returning early")
+        await self._command_rtl(run, st, xy, "low_battery", need_wh, remaining_wh)
+
+    def _energy_budget(self, st: VehicleStatus, xy: XY, scale: float
+                       ) -> tuple[float, float, float]:
+        home = self._home_xy(st)
+        model = scaled_model(self.plan.energy, scale)
+        need = return_energy_wh(model, math.hypot(xy[0] - home[0], xy[1] - home[1]),
+                                st.relative_alt_m or 0.0, self.rtl_return_alt_m,
+                                self.plan.speed_m_s)
+        capacity = self.plan.battery.capacity_wh
+        return need, (st.battery_remaining or 0.0) * capacity, self.plan.battery.reserve * capacity
+
+    def _lookahead_wh(self, run: _SortieRun, scale: float) -> float:
+        """Energy spent until the next look at the telemetry, so the check is not late."""
+        step_s = max(run.vehicle_step_s, 1.0)
+        return 2.0 * power_w(self.plan.energy, self.plan.speed_m_s) * scale * step_s / 3600.0
+
+    def _finish_wh(self, active: fs.ActiveSortie, st: VehicleStatus, xy: XY, scale: float
+                   ) -> float:
+        """Energy to fly the rest of the sortie as planned, then land on the dock."""
+        model = scaled_model(self.plan.energy, scale)
+        left_m = remaining_sortie_m(active.sortie.sortie, active.last_reached, xy)
+        return (horizontal_energy_wh(model, left_m, self.plan.speed_m_s)
+                + vertical_energy_wh(model, -max(st.relative_alt_m or 0.0, 0.0)))
+
+    def _observed_wh(self, run: _SortieRun, st: VehicleStatus) -> float | None:
+        """Energy the battery reports spent on this sortie (counter, else its percentage)."""
+        assert self.state is not None and self.state.active is not None
+        if run.prev_consumed_wh is not None:
+            return run.consumed_wh
+        active = self.state.active
+        if st.battery_remaining is not None and active.start_battery is not None:
+            return (active.start_battery - st.battery_remaining) * self.plan.battery.capacity_wh
+        return None
+
+    def _scale(self, run: _SortieRun, st: VehicleStatus) -> float:
+        assert self.state is not None
+        return observed_scale(self._observed_wh(run, st), run.track.modelled_wh,
+                              self.state.energy_scale)
+
+    async def _command_rtl(self, run: _SortieRun, st: VehicleStatus, xy: XY | None, reason: str,
+                           need_wh: float | None = None, remaining_wh: float | None = None
+                           ) -> None:
+        assert self.state is not None
+        run.stop_xy = xy
+        self._save(fs.set_phase(self.state, "returning", rtl_reason=reason))
+        self._log_rtl(run, st, reason, need_wh, remaining_wh)
+        await self.vehicle.return_to_launch()
+
+    def _log_rtl(self, run: _SortieRun, st: VehicleStatus, reason: str,
+                 need_wh: float | None, remaining_wh: float | None) -> None:
+        assert self.state is not None and self.state.active is not None
+        active = self.state.active
+        self.flog.write("rtl", sortie=active.sortie.number, reason=reason,
+                        last_waypoint=self._plan_waypoint(active.sortie.sortie,
+                                                          active.last_reached
+                                                          if active.last_reached >= 0 else None),
+                        last_full_swath=last_full_swath(active.sortie.sortie, active.last_reached),
+                        need_wh=_r(need_wh), remaining_wh=_r(remaining_wh),
+                        energy_scale=round(self._scale(run, st), 3), lat=st.lat_deg,
+                        lon=st.lon_deg, vehicle_time_s=st.vehicle_time_s)
+
+    def _show(self, run: _SortieRun, st: VehicleStatus, xy: XY | None) -> None:
+        assert self.state is not None and self.state.active is not None
+        active = self.state.active
+        home = self._home_xy(st)
+        home_m = math.hypot(xy[0] - home[0], xy[1] - home[1]) if xy else None
+        eta = None
+        if xy is not None:
+            if active.phase == "returning":
+                left_m = home_m or 0.0
+            else:
+                left_m = remaining_sortie_m(active.sortie.sortie, active.last_reached, xy)
+            eta = left_m / self.plan.speed_m_s + max(st.relative_alt_m or 0.0, 0.0) / \
+                self.plan.energy.descent_rate_m_s
+        self.progress.update(Progress(
+            phase=active.phase if active.phase == "returning" else "flying",
+            sortie=active.sortie.number, sorties=self._sorties_known(),
+            waypoint=active.last_reached + 1, waypoints=len(active.sortie.waypoints),
+            battery=st.battery_remaining, home_m=home_m, eta_s=eta))
+
+    def _land(self, run: _SortieRun, st: VehicleStatus) -> None:
+        """The vehicle is down and disarmed: close the sortie, replanning what it left."""
+        assert self.state is not None and self.state.active is not None
+        active = self.state.active
+        sortie = active.sortie.sortie
+        used = self._observed_wh(run, st) or 0.0
+        scale = self._scale(run, st)
+        if run.track.modelled_wh >= MIN_MODELLED_WH:
+            self.state = fs.set_energy_scale(self.state, scale)
+        done = coverage_done(sortie, active.last_reached)
+        replanned = None
+        if not done:
+            replanned = self._replan(active, run, scale)
+        progressed = active.last_reached >= 0 and any(
+            w.route_index is not None for w in sortie.waypoints[: active.last_reached + 1])
+        self._no_progress = 0 if (done or progressed) else self._no_progress + 1
+        self._save(fs.finish_sortie(self.state, used, run.track.length_m, replanned))
+        self.flog.write("landing", sortie=active.sortie.number, complete=done,
+                        energy_used_wh=_r(used), energy_planned_wh=_r(sortie.energy_wh),
+                        energy_modelled_wh=_r(run.track.modelled_wh),
+                        energy_scale=round(scale, 3),
+                        length_m=round(run.track.length_m, 1), battery=st.battery_remaining,
+                        vehicle_time_s=st.vehicle_time_s)
+        self.progress.note(f"sortie {active.sortie.number} landed: "
+                           f"{'complete' if done else 'cut short'}, {used:.1f} Wh used "
+                           f"(planned {sortie.energy_wh:.1f}), battery "
+                           f"{_pct(st.battery_remaining)}")
+        if self._no_progress >= 2:
+            raise VehicleError(f"two sorties in a row made no progress (last: "
+                               f"{active.sortie.number}); check the vehicle")
+
+    def _replan(self, active: fs.ActiveSortie, run: _SortieRun, scale: float
+                ) -> tuple[Route, tuple[Sortie, ...]] | None:
+        assert self.state is not None
+        rest = remainder_route(Route(self.state.route), active.sortie.sortie,
+                               active.last_reached, run.stop_xy, self.plan.overlap_m)
+        if rest is None:
+            return None
+        model = scaled_model(self.plan.energy, max(scale, 1.0))
+        plan = self.plan
+        if self._finder is None:
+            self._finder = PathFinder(plan.flyable_area)
+        try:
+            sorties = split_route(rest, plan.yard.dock_xy, plan.flyable_area, model,
+                                  plan.battery.capacity_wh, plan.battery.reserve, plan.speed_m_s,
+                                  plan.altitude_m, plan.overlap_m, corner_s=plan.corner_s,
+                                  finder=self._finder)
+        except InfeasiblePlan as exc:
+            raise InfeasiblePlan(f"cannot replan the remainder with the observed consumption "
+                                 f"(×{scale:.2f} the model): {exc}") from exc
+        self.flog.write("replan", sorties=len(sorties), energy_scale=round(scale, 3),
+                        from_waypoint=rest.waypoints[0].route_index,
+                        from_xy=[round(v, 2) for v in rest.waypoints[0].xy])
+        self.progress.note(f"replanned the remainder ({len(rest)} waypoints) into "
+                           f"{len(sorties)} sortie(s), energy ×{scale:.2f}")
+        return route_of(sorties), tuple(sorties)
+
+    # -- resume --------------------------------------------------------------------------
+
+    async def _resume(self) -> None:
+        """Pick up the active sortie of a previous run from what the vehicle is doing now."""
+        assert self.state is not None and self.state.active is not None
+        active = self.state.active
+        spec = active.sortie
+        st = self.vehicle.status()
+        onboard = await self.vehicle.download_mission()
+        matches = bool(onboard) and mission_fingerprint(onboard) == active.fingerprint
+        items, seq_map = (onboard, map_items_to_waypoints(onboard, spec.sortie, self.frame)) \
+            if matches else self._mission_for(spec)
+        run = _SortieRun(items=list(items), seq_map=seq_map,
+                         last_seq=_seq_of(seq_map, active.last_reached),
+                         prev_consumed_wh=st.battery_consumed_wh)
+        if active.start_battery is not None and st.battery_remaining is not None:
+            # What was spent before the restart is known only from the percentage.
+            run.consumed_wh = max(active.start_battery - st.battery_remaining, 0.0) * \
+                self.plan.battery.capacity_wh
+            # The flight before the restart was not watched: model it at the known scale, so
+            # the observed/modelled ratio is not skewed by energy spent out of sight.
+            run.track = TrackEnergy(modelled_wh=run.consumed_wh / self.state.energy_scale)
+        self.vehicle.take_track()
+        airborne = st.armed or st.in_air
+        self.progress.note(f"resuming sortie {spec.number}: vehicle "
+                           f"{'in the air' if airborne else 'on the ground'}, mode "
+                           f"{st.flight_mode}, mission {'matches' if matches else 'differs'}")
+        if airborne:
+            run.airborne = True
+            if st.flight_mode in ("return_to_launch", "land"):
+                if active.phase != "returning":
+                    run.stop_xy = self._xy(st.lat_deg, st.lon_deg)  # type: ignore[arg-type]
+                    reason = None if coverage_done(spec.sortie, active.last_reached) else "vehicle"
+                    self._save(fs.set_phase(self.state, "returning", rtl_reason=reason))
+            elif matches and st.flight_mode == "mission":
+                self._save(fs.set_phase(self.state, "flying"))
+            elif matches and active.phase != "returning":
+                await self.vehicle.start_mission()
+                self._save(fs.set_phase(self.state, "flying"))
+            else:
+                await self._command_rtl(run, st, self._xy(st.lat_deg, st.lon_deg),  # type: ignore[arg-type]
+                                        "resume")
+            self.flog.write("resume", sortie=spec.number, mode=st.flight_mode,
+                            mission_matches=matches, last_waypoint=active.last_reached)
+            await self._follow(run)
+            return
+        if active.phase == "uploaded":
+            # It never took off: fly it again from the start.
+            self._save(fs.restart_active(self.state))
+            return
+        if matches:
+            self._catch_up_finished(run, st)
+        self.flog.write("resume", sortie=spec.number, mode=st.flight_mode,
+                        mission_matches=matches, last_waypoint=self.state.active.last_reached)
+        run.airborne = True
+        self._land(run, st)
+
+    # -- dry run -------------------------------------------------------------------------
+
+    async def _dry_run(self, from_sortie: int) -> FlightSummary:
+        """Upload, read back and compare every sortie; check it against its sortie-NN.plan."""
+        st = self.vehicle.status()
+        if st.armed or st.in_air:
+            raise VehicleError("dry run refused: the vehicle is armed or in the air")
+        for k, sortie in enumerate(self.plan.sorties[from_sortie - 1:], start=from_sortie):
+            spec = SortieSpec(number=k, sortie=sortie, plan_index=k - 1)
+            items, _ = self._mission_for(spec)
+            same_as = await self._check_qgc_file(k, items)
+            await self._upload_verified(items)
+            self.progress.note(f"sortie {k}/{len(self.plan.sorties)}: {len(items)} items "
+                               f"uploaded, read back and identical{same_as}")
+        return self._summary(complete=False, reason="dry run", dry_run=True)
+
+    async def _check_qgc_file(self, k: int, items: Sequence[MissionItem]) -> str:
+        """Compare with OUTDIR/sortie-NN.plan as MAVSDK imports it ('' if there is none)."""
+        if self.plan_dir is None:
+            return ""
+        path = self.plan_dir / sortie_file_name(k)
+        if not path.exists():
+            return ""
+        why = mission_mismatch(items, await self.vehicle.import_qgc_plan(str(path)))
+        if why is not None:
+            raise PlanFileError(f"{path.name} differs from plan.json's sortie {k}: {why}")
+        return f" (= {path.name})"
+
+    # -- summary -------------------------------------------------------------------------
+
+    def _summary(self, complete: bool, reason: str, dry_run: bool = False) -> FlightSummary:
+        totals = self.state.totals if self.state else {}
+        now_v = self.vehicle.status().vehicle_time_s
+        return FlightSummary(
+            complete=complete, sorties_planned=len(self.plan.sorties),
+            sorties_flown=int(totals.get("sorties_flown", 0)),
+            replans=int(totals.get("replans", 0)),
+            length_m=float(totals.get("length_m", 0.0)),
+            energy_used_wh=float(totals.get("energy_used_wh", 0.0)),
+            energy_planned_wh=self.plan.energy_wh,
+            vehicle_time_s=(now_v - self._t0_vehicle) if (now_v and self._t0_vehicle) else 0.0,
+            wall_time_s=time.monotonic() - self._t0_wall, dry_run=dry_run, reason=reason)
+
+
+def _seq_of(seq_map: Sequence[int | None], waypoint_index: int) -> int:
+    """The mission seq of the sortie's waypoint `waypoint_index` (-1 if none reached)."""
+    if waypoint_index < 0:
+        return -1
+    for seq, j in enumerate(seq_map):
+        if j == waypoint_index:
+            return seq
+    return -1
+
+
+def _xy_key(xy: XY) -> tuple[int, int]:
+    return round(xy[0] * 100), round(xy[1] * 100)
+
+
+def _pct(fraction: float | None) -> str:
+    return f"{fraction * 100:.0f}%" if fraction is not None else "?"
+
+
+def _num(value: float | None) -> str:
+    return f"{value:.0f}" if value is not None else "?"
+
+
+def _r(value: float | None) -> float | None:
+    return round(value, 3) if value is not None else None
+
+
+def plan_fingerprint(plan_path: Path) -> str:
+    return hashlib.sha256(plan_path.read_bytes()).hexdigest()[:16]

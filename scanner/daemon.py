@@ -1,0 +1,502 @@
+"""`yard-scan run`: the onboard daemon, one asyncio TaskGroup around the scanner core.
+
+Tasks (all stop when `stop` is set, or when a finite source ends):
+
+* **frame reader** — `scanner.video_io.FrameReader`: blocking ``read`` in a thread into a size-1
+  latest-frame-wins queue (live sources), so a slow processor sees fresh frames, never a backlog;
+* **telemetry** — `scanner.mavlink_io.MavlinkReader`: pymavlink, non-blocking, into a
+  `MissionTracker` (armed, PX4 mode, mission item, position, attitude); optionally the flight
+  executor's ``flight-log.jsonl``, tailed for sortie numbers and mission-seq → plan-waypoint maps;
+* **processor** — each frame is stamped with the mission state nearest in time to its capture
+  (sortie, waypoint, lat/lon/height, heading); the capture time is the read time minus the
+  camera's known latency (`video_latency_s`: exposure, encoding and transport, which an IP
+  camera does not report) and handed to the scanner core in one dedicated
+  worker thread (the core is stateful; the same thread also builds the snapshots, so the two
+  never race). Corrupt frames are counted and skipped; so are frames taken while disarmed or
+  on the ground, unless `process_on_ground`;
+* **snapshot writer** — the twin, written atomically every `snapshot_s` and at exit; after each
+  sortie (a disarm edge) and at exit it is also queued for upload;
+* **uploader** — `scanner.upload.Uploader`, a durable outbox drained with backoff;
+* **status** — a status line every `status_s` through the `on_status` callback.
+
+A daemon started with an existing twin continues it: graph, per-waypoint summary, counters,
+sortie count and frame numbering come back from the snapshot, so nothing gathered is lost.
+
+Every frame's `Pose` carries its sortie and waypoint, so the core's graph records, for every
+product and relation, the waypoints and sorties that saw it, and the twin's per-waypoint
+summary (``waypoints``: frames processed, tag detections, distinct products per (sortie,
+waypoint)) lets an operator spot lanes with poor reads. The waypoint is the plan waypoint
+(route index) when a flight log maps mission items to plan waypoints, else the raw MAVLink
+mission sequence number (``daemon.waypoint_basis`` says which).
+
+Restart: `PipelineCore` keeps the previous twin's evidence and folds the new graph into it with
+`scanner.twin.combine` (the associative merge), so the continued twin is the merge of every
+session's observations.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from planner.camera import DEFAULT_HFOV_DEG
+from scanner.direction import DEFAULT_TAU_PX
+from scanner.errors import BadImage, BadTwin, ScannerError
+from scanner.mavlink_io import MavlinkReader
+from scanner.model import FrameResult, Pose
+from scanner.payload import DEFAULT_ID_PATTERN
+from scanner.status import DaemonCounters, RateMeter, StatusView, format_status
+from scanner.telemetry import FlightLogIndex, MissionState, MissionTracker
+from scanner.upload import Uploader
+from scanner.video_io import CapturedFrame, FrameReader, FrameSource, LatestFrameQueue
+
+log = logging.getLogger(__name__)
+
+STOP_POLL_S = 0.2
+# A pose older than this (the link dropped) still gives sortie and waypoint, not a position.
+MAX_POSE_AGE_S = 2.0
+
+
+class ScanCore(Protocol):
+    """The scanner core as the daemon drives it (see `scanner.daemon_core` for the real one)."""
+
+    def process(self, image: np.ndarray, pose: Pose | None, frame_index: int, t_s: float) -> FrameResult: ...
+
+    def twin(self, extra: dict[str, Any]) -> dict[str, Any]: ...
+
+    @property
+    def product_count(self) -> int: ...
+
+    @property
+    def relation_count(self) -> int: ...
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    out: Path
+    snapshot_s: float = 5.0
+    process_on_ground: bool = False
+    status_s: float = 1.0
+    flush_timeout_s: float = 10.0
+    flight_log: Path | None = None
+    max_frames: int | None = None
+    source_uri: str | None = None
+    video_latency_s: float = 0.0
+
+
+def pose_for(state: MissionState | None, frame_t_s: float, flight_log: FlightLogIndex | None) -> Pose | None:
+    """The `Pose` (with mission provenance) for a frame captured at monotonic `frame_t_s`."""
+    if state is None:
+        return None
+    sortie = state.sortie or None
+    if flight_log is not None and flight_log.sortie is not None:
+        sortie = flight_log.sortie
+    waypoint = state.mission_seq
+    if flight_log is not None:
+        waypoint = flight_log.waypoint(sortie, state.mission_seq)
+    if abs(state.t_s - frame_t_s) > MAX_POSE_AGE_S or not state.has_position:
+        return Pose(sortie=sortie, waypoint=waypoint)
+    return Pose(lat=state.lat_deg, lon=state.lon_deg, alt_m=state.rel_alt_m,
+                heading_deg=state.heading_deg, roll_deg=state.roll_deg, pitch_deg=state.pitch_deg,
+                sortie=sortie, waypoint=waypoint)
+
+
+@dataclass
+class DaemonStatus:
+    counters: DaemonCounters = field(default_factory=DaemonCounters)
+    frame_index: int = 0
+    sortie: int = 0
+    armed: bool = False
+    snapshots: int = 0
+    runs: int = 0
+
+
+class Daemon:
+    """Wires the tasks together. Build one, then ``await run()``; `request_stop` ends it cleanly."""
+
+    def __init__(
+        self,
+        config: DaemonConfig,
+        source: FrameSource,
+        core: ScanCore,
+        *,
+        write_twin: Callable[[Path, dict[str, Any]], None],
+        previous: dict[str, Any] | None = None,
+        mavlink_url: str | None = None,
+        uploader: Uploader | None = None,
+        pace_fps: float | None = None,
+        on_status: Callable[[str], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.core = core
+        self.uploader = uploader
+        self.on_status = on_status
+        self._write_twin = write_twin
+        self.tracker = MissionTracker()
+        self.flight_log = FlightLogIndex() if config.flight_log else None
+        self.state = DaemonStatus()
+        if previous is not None:
+            self._restore(previous)
+        self.state.runs += 1
+        self.queue = LatestFrameQueue()
+        self.reader = FrameReader(source, self.queue, pace_fps=pace_fps, start_index=self.state.frame_index)
+        self.mavlink = (MavlinkReader(mavlink_url, self.tracker, on_message=self._on_message)
+                        if mavlink_url else None)
+        self.stop = asyncio.Event()
+        self._sortie_ended: int | None = None
+        self._core_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scan-core")
+        self._rate = RateMeter()
+        self._clock_offset_s = time.time() - time.monotonic()
+
+    # ---- lifecycle -------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        if not self.stop.is_set():
+            log.info("stopping: flushing the twin")
+        self.stop.set()
+        self.queue.close()
+
+    async def run(self, *, install_signals: bool = True) -> dict[str, Any]:
+        """Run until stopped or the source ends; returns the final twin (already written)."""
+        loop = asyncio.get_running_loop()
+        signals = (signal.SIGTERM, signal.SIGINT) if install_signals else ()
+        for sig in signals:
+            loop.add_signal_handler(sig, self.request_stop)
+        upload_stop = asyncio.Event()
+        final: dict[str, Any] | None = None
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self.reader.run(self.stop), name="frame-reader")
+                if self.mavlink is not None:
+                    tg.create_task(self.mavlink.run(self.stop), name="telemetry")
+                if self.config.flight_log is not None:
+                    tg.create_task(self._follow_flight_log(), name="flight-log")
+                tg.create_task(self._snapshots(), name="snapshots")
+                if self.uploader is not None:
+                    tg.create_task(self.uploader.run(upload_stop, flush_timeout_s=self.config.flush_timeout_s),
+                                   name="uploader")
+                if self.on_status is not None:
+                    tg.create_task(self._status_loop(), name="status")
+                try:
+                    await self._process()
+                finally:
+                    self.stop.set()
+                    final = await self._snapshot("exit")
+                    upload_stop.set()
+        except BaseExceptionGroup as group:
+            raise _first_scanner_error(group) from None
+        finally:
+            for sig in signals:
+                loop.remove_signal_handler(sig)
+            if final is None:  # a task failed before the final snapshot: still keep what we have
+                with contextlib.suppress(Exception):
+                    final = self._write_now()
+            self._core_thread.shutdown(wait=True)
+        assert final is not None
+        return final
+
+    # ---- processing ------------------------------------------------------------------
+
+    async def _process(self) -> None:
+        loop = asyncio.get_running_loop()
+        c = self.state.counters
+        limit = self.config.max_frames
+        while not self.stop.is_set():
+            frame = await self.queue.get()
+            if frame is None:
+                return
+            c.frames_read = self.reader.status.frames
+            c.frames_dropped = self.queue.dropped
+            c.last_latency_ms = (time.monotonic() - frame.t_s) * 1000.0
+            c.max_latency_ms = max(c.max_latency_ms, c.last_latency_ms)
+            self.state.frame_index = frame.index + 1
+            await self._process_one(loop, frame)
+            if limit is not None and c.frames_processed + c.frames_skipped_ground + c.frames_corrupt >= limit:
+                return
+
+    async def _process_one(self, loop: asyncio.AbstractEventLoop, frame: CapturedFrame) -> None:
+        c = self.state.counters
+        if frame.image is None:
+            c.frames_corrupt += 1
+            return
+        taken_s = frame.t_s - self.config.video_latency_s  # when the camera saw it, not when we read it
+        state = self.tracker.nearest(taken_s) if self.mavlink is not None else None
+        if self.mavlink is not None and not self.config.process_on_ground and not (state and state.in_air):
+            c.frames_skipped_ground += 1
+            return
+        pose = pose_for(state, taken_s, self.flight_log)
+        t_unix = taken_s + self._clock_offset_s
+        started = time.perf_counter()
+        try:
+            result = await loop.run_in_executor(self._core_thread, self.core.process,
+                                                frame.image, pose, frame.index, t_unix)
+        except BadImage as exc:
+            c.frames_corrupt += 1
+            log.debug("frame %d skipped: %s", frame.index, exc)
+            return
+        except Exception:  # one bad frame must not end a flight's worth of scanning
+            c.frames_failed += 1
+            if c.frames_failed == 1:
+                log.exception("frame %d failed in the scanner core (further failures are only counted)",
+                              frame.index)
+            return
+        c.last_process_ms = (time.perf_counter() - started) * 1000.0
+        c.frames_processed += 1
+        if result.detections:
+            c.frames_with_tags += 1
+            c.detections += len(result.detections)
+
+    def _on_message(self, msg: dict[str, Any], t_s: float) -> None:
+        s = self.tracker.state
+        if msg.get("mavpackettype") == "HEARTBEAT":
+            if self.state.armed and not s.armed:
+                self._sortie_ended = self._current_sortie()
+                log.info("sortie %s ended (disarmed)", self._sortie_ended)
+            self.state.armed = s.armed
+        self.state.sortie = self._current_sortie() or 0
+
+    def _current_sortie(self) -> int | None:
+        if self.flight_log is not None and self.flight_log.sortie is not None:
+            return self.flight_log.sortie
+        return self.tracker.state.sortie or None
+
+    async def _follow_flight_log(self) -> None:
+        path = self.config.flight_log
+        assert path is not None and self.flight_log is not None
+        offset = 0
+        pending = b""
+        while not self.stop.is_set():
+            try:
+                with path.open("rb") as f:
+                    f.seek(offset)
+                    chunk = f.read()
+            except FileNotFoundError:
+                chunk = b""
+            offset += len(chunk)
+            lines = (pending + chunk).split(b"\n")
+            pending = lines.pop()  # a torn last line waits for its end
+            for line in lines:
+                with contextlib.suppress(ValueError):
+                    event = json.loads(line)
+                    if isinstance(event, dict):
+                        self.flight_log.apply(event)
+            await _nap(self.stop, STOP_POLL_S)
+
+    # ---- snapshots and upload --------------------------------------------------------
+
+    async def _snapshots(self) -> None:
+        while not self.stop.is_set():
+            deadline = time.monotonic() + self.config.snapshot_s
+            while not self.stop.is_set() and self._sortie_ended is None and time.monotonic() < deadline:
+                await _nap(self.stop, min(STOP_POLL_S, deadline - time.monotonic()))
+            if self.stop.is_set():
+                return
+            ended, self._sortie_ended = self._sortie_ended, None
+            await self._snapshot(f"sortie-{ended}" if ended is not None else None)
+
+    async def _snapshot(self, upload_reason: str | None) -> dict[str, Any]:
+        loop = asyncio.get_running_loop()
+        twin = await loop.run_in_executor(self._core_thread, self.core.twin, self._extra())
+        await asyncio.to_thread(self._write_twin, self.config.out, twin)
+        self.state.snapshots += 1
+        if upload_reason is not None and self.uploader is not None:
+            await asyncio.to_thread(self.uploader.submit, twin, upload_reason)
+        return twin
+
+    def _write_now(self) -> dict[str, Any]:
+        twin = self._core_thread.submit(self.core.twin, self._extra()).result(timeout=30)
+        self._write_twin(self.config.out, twin)
+        return twin
+
+    def _extra(self) -> dict[str, Any]:
+        """The daemon's own section of the twin: what a restart needs to continue, and its counters."""
+        c = self.state.counters
+        return {
+            "daemon": {
+                "frame_index": self.state.frame_index,
+                "sortie": self.state.sortie,
+                "armed": self.state.armed,
+                "runs": self.state.runs,
+                "waypoint_basis": "route_index" if self.flight_log is not None else "mission_seq",
+                "counters": asdict(c),
+                "source": self.config.source_uri,
+            },
+        }
+
+    def _restore(self, twin: dict[str, Any]) -> None:
+        block = twin.get("daemon")
+        if not isinstance(block, dict):
+            raise BadTwin("the existing twin was not written by `yard-scan run` (no 'daemon' section); "
+                          "pass --fresh to start a new one or choose another --out")
+        self.state.frame_index = int(block.get("frame_index", 0))
+        self.state.sortie = int(block.get("sortie", 0) or 0)
+        self.state.armed = bool(block.get("armed", False))
+        self.state.runs = int(block.get("runs", 0))
+        counters = block.get("counters")
+        if isinstance(counters, dict):
+            known = DaemonCounters.__dataclass_fields__
+            self.state.counters = DaemonCounters(**{k: v for k, v in counters.items() if k in known})
+        self.tracker.restore(self.state.sortie, self.state.armed)
+        log.info("resuming %s: %d products, %d frames processed so far",
+                 self.config.out, len(twin.get("products", [])), self.state.counters.frames_processed)
+
+    # ---- status ----------------------------------------------------------------------
+
+    def status_line(self) -> str:
+        c = self.state.counters
+        s = self.tracker.state
+        fps = self._rate.sample(time.monotonic(), c.frames_processed + c.frames_skipped_ground)
+        view = StatusView(
+            fps=fps, counters=c, products=self.core.product_count, relations=self.core.relation_count,
+            sortie=self._current_sortie(),
+            waypoint=(self.flight_log.waypoint(self._current_sortie(), s.mission_seq)
+                      if self.flight_log is not None else s.mission_seq),
+            mode=s.mode,
+            video=self.reader.status.label,
+            mavlink=self.mavlink.status.label if self.mavlink else "off",
+            upload=self.uploader.status.label if self.uploader else "off",
+        )
+        return format_status(view)
+
+    async def _status_loop(self) -> None:
+        assert self.on_status is not None
+        while not self.stop.is_set():
+            self.on_status(self.status_line())
+            await _nap(self.stop, self.config.status_s)
+
+
+def _first_scanner_error(group: BaseExceptionGroup) -> BaseException:
+    """The error to report for a failed TaskGroup: the first ScannerError, else the group itself."""
+    leaves: list[BaseException] = []
+
+    def walk(g: BaseExceptionGroup) -> None:
+        for e in g.exceptions:
+            if isinstance(e, BaseExceptionGroup):
+                walk(e)
+            else:
+                leaves.append(e)
+
+    walk(group)
+    for e in leaves:
+        if isinstance(e, ScannerError):
+            return e
+    return group
+
+
+async def _nap(stop: asyncio.Event, delay_s: float) -> None:
+    if delay_s <= 0:
+        return
+    with contextlib.suppress(TimeoutError):
+        async with asyncio.timeout(delay_s):
+            await stop.wait()
+
+
+# ---- the real scanner core ---------------------------------------------------------------
+
+CORE_OPTION_DEFAULTS: dict[str, Any] = {
+    "tag_size_m": 0.20, "tau_px": DEFAULT_TAU_PX, "id_pattern": DEFAULT_ID_PATTERN, "hfov_deg": DEFAULT_HFOV_DEG,
+}
+
+
+class PipelineCore:
+    """`scanner.pipeline.Pipeline` + `scanner.graph.TrustGraph`, continuing a previous twin.
+
+    The previous twin's evidence is kept as is and combined with the live graph's evidence at
+    every snapshot (`scanner.twin.combine`, associative), so a restart loses nothing and never
+    counts an observation twice.
+    """
+
+    def __init__(self, config: Any, previous: dict[str, Any] | None, source_uri: str | None) -> None:
+        from scanner.graph import TrustGraph
+        from scanner.pipeline import Pipeline
+        from scanner.twin import evidence_of, twin_parameters
+
+        self.pipeline = Pipeline(config)
+        self.graph = TrustGraph()
+        self.parameters = twin_parameters(config)
+        self.source_uri = source_uri
+        self._base = evidence_of(previous) if previous is not None else None
+        if previous is not None:
+            self._check_parameters(previous.get("parameters") or {})
+        self._base_products = {p["id"] for p in self._base["products"]} if self._base else set()
+        self._base_relations = ({(r["from"], r["to"], r["frame"]) for r in self._base["relations"]}
+                                if self._base else set())
+
+    def _check_parameters(self, old: dict[str, Any]) -> None:
+        for key in ("tau_px", "tau_m", "tag_size_m", "id_pattern", "neighbours_k"):
+            if old.get(key) != self.parameters.get(key):
+                raise BadTwin(f"the twin in --out was made with {key} = {old.get(key)!r}, not "
+                              f"{self.parameters.get(key)!r}; pass the same options, or --fresh")
+
+    def process(self, image: np.ndarray, pose: Pose | None, frame_index: int, t_s: float) -> FrameResult:
+        result = self.pipeline.process_frame(image, pose, frame_index, t_s)
+        self.graph.update(result)
+        return result
+
+    def twin(self, extra: dict[str, Any]) -> dict[str, Any]:
+        from scanner.twin import combine, derive, evidence_from_graph
+
+        evidence = evidence_from_graph(self.graph)
+        if self._base is not None:
+            evidence = combine(self._base, evidence)
+        twin = derive(evidence, self.parameters, {"kind": "daemon", "uri": self.source_uri})
+        twin.update(extra)
+        return twin
+
+    @property
+    def product_count(self) -> int:
+        if not self._base_products:
+            return len(self.graph.nodes)
+        return len(self._base_products.union(self.graph.nodes))
+
+    @property
+    def relation_count(self) -> int:
+        if not self._base_relations:
+            return len(self.graph.edges)
+        return len(self._base_relations.union(self.graph.edges))
+
+
+def make_core(args: Any, previous: dict[str, Any] | None) -> PipelineCore:
+    """The real core from `yard-scan run`'s options (`--tag-size-m`, `--tau-px`, `--tau-m`, …)."""
+    from planner.camera import CameraModel
+    from scanner.pipeline import PipelineConfig
+
+    d = CORE_OPTION_DEFAULTS
+    config = PipelineConfig(
+        tau_px=args.tau_px if args.tau_px is not None else d["tau_px"],
+        tau_m=args.tau_m,
+        tag_size_m=args.tag_size_m,
+        id_pattern=args.id_pattern or d["id_pattern"],
+        camera=CameraModel(hfov_deg=args.hfov_deg or d["hfov_deg"]),
+    )
+    return PipelineCore(config, previous, getattr(args, "source", None))
+
+
+def load_previous(path: Path) -> dict[str, Any] | None:
+    """The twin a restarted daemon continues, or None if there is none yet."""
+    from scanner.twin_io import read_twin
+
+    if not path.exists():
+        return None
+    twin = read_twin(path, validate=True)
+    if not isinstance(twin.get("daemon"), dict):
+        raise BadTwin(f"{path} was not written by `yard-scan run` (no 'daemon' section); "
+                      "pass --fresh to replace it or choose another --out")
+    return twin
+
+
+def write_twin(path: Path, twin: dict[str, Any]) -> None:
+    from scanner.twin_io import write_twin as write_atomic_twin
+
+    write_atomic_twin(path, twin)

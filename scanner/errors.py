@@ -1,0 +1,31 @@
+"""The scanner's one error hierarchy. Only `scanner.cli` turns these into messages and exit codes."""
+
+from __future__ import annotations
+
+
+class ScannerError(Exception):
+    """Base of every error the scanner raises on purpose."""
+
+
+class BadImage(ScannerError):
+    """An image or video frame that cannot be read or is not a usable picture."""
+
+
+class BadPayload(ScannerError):
+    """A QR payload that fails validation (the pipeline reports these as data, not raises)."""
+
+
+class BadParameter(ScannerError):
+    """An option outside its domain: a bad regex, a negative size, tau_m without tag size."""
+
+
+class SourceError(ScannerError):
+    """A frame source (folder, video, pose CSV) that cannot be opened or parsed."""
+
+
+class BadTwin(ScannerError):
+    """A twin file that is unreadable, fails its schema, or cannot be merged with another."""
+
+
+class DecoderUnavailable(ScannerError):
+    """An optional decoder backend whose library is not installed (e.g. pyzbar without libzbar0)."""

@@ -1,0 +1,93 @@
+"""Georeferencing: a pixel in a posed frame to latitude/longitude on the tag's plane.
+
+Camera: the shared pinhole `planner.camera.CameraModel`, nadir-mounted, image top towards
+the body's nose, principal point (W/2, H/2) in OpenCV pixel coordinates (as `sitl.render`).
+Attitude is applied as yaw (heading, clockwise from north), then pitch (nose up), then roll
+(right wing down), in north-east-down axes. The plane's distance below the lens comes from the tag's known size
+when available (so stack height does not matter), else from the pose altitude.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner.camera import CameraModel
+
+from .model import Point, Pose
+
+WGS84_A_M = 6_378_137.0
+WGS84_E2 = 6.694_379_990_14e-3
+
+
+def focal_px_for(camera: CameraModel, width_px: int) -> float:
+    """The focal length in pixels for a frame `width_px` wide (the camera scaled to the frame)."""
+    return camera.focal_px * width_px / camera.image_w_px
+
+
+def _rotation_ned(heading_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    y, p, r = (math.radians(v) for v in (heading_deg, pitch_deg, roll_deg))
+    cz, sz, cy, sy, cx, sx = math.cos(y), math.sin(y), math.cos(p), math.sin(p), math.cos(r), math.sin(r)
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    return rz @ ry @ rx
+
+
+def ground_offset_m(u_px: float, v_px: float, width_px: int, height_px: int, focal_px: float,
+                    distance_m: float, heading_deg: float, pitch_deg: float = 0.0,
+                    roll_deg: float = 0.0) -> tuple[float, float]:
+    """(east, north) in metres from the point below the lens to where pixel (u, v) meets the plane."""
+    cx, cy = width_px / 2.0, height_px / 2.0  # as the renderer: (W/2, H/2), pixel centres at integers
+    # Body axes (forward, right, down): image up is forward, image right is right.
+    ray = np.array([-(v_px - cy) / focal_px, (u_px - cx) / focal_px, 1.0])
+    ned = _rotation_ned(heading_deg, pitch_deg, roll_deg) @ ray
+    if ned[2] <= 1e-6:
+        raise ValueError("the pixel's ray does not meet the ground plane")
+    t = distance_m / ned[2]
+    return float(t * ned[1]), float(t * ned[0])
+
+
+def offset_to_latlon(lat_deg: float, lon_deg: float, east_m: float, north_m: float) -> Point:
+    """Move (east, north) metres from (lat, lon) on the WGS84 ellipsoid (local tangent plane)."""
+    phi = math.radians(lat_deg)
+    w = 1.0 - WGS84_E2 * math.sin(phi) ** 2
+    meridian = WGS84_A_M * (1.0 - WGS84_E2) / w ** 1.5
+    prime = WGS84_A_M / math.sqrt(w)
+    return (lat_deg + math.degrees(north_m / meridian),
+            lon_deg + math.degrees(east_m / (prime * math.cos(phi))))
+
+
+def latlon_to_offset(lat0_deg: float, lon0_deg: float, lat_deg: float, lon_deg: float) -> Point:
+    """Inverse of `offset_to_latlon`: (east, north) metres of (lat, lon) from (lat0, lon0)."""
+    phi = math.radians(lat0_deg)
+    w = 1.0 - WGS84_E2 * math.sin(phi) ** 2
+    meridian = WGS84_A_M * (1.0 - WGS84_E2) / w ** 1.5
+    prime = WGS84_A_M / math.sqrt(w)
+    return (math.radians(lon_deg - lon0_deg) * prime * math.cos(phi),
+            math.radians(lat_deg - lat0_deg) * meridian)
+
+
+def georeference(position_px: Point, width_px: int, height_px: int, pose: Pose, camera: CameraModel,
+                 scale_m_px: float | None) -> Point | None:
+    """(lat, lon) of a product seen at `position_px`, or None if the pose is not enough.
+
+    `scale_m_px` (metres per pixel on the tag plane, from the tag size) gives the plane's
+    distance as scale · focal; without it the pose altitude is used.
+    """
+    if pose.lat is None or pose.lon is None or pose.heading_deg is None:
+        return None
+    focal = focal_px_for(camera, width_px)
+    if scale_m_px is not None:
+        distance = scale_m_px * focal
+    elif pose.alt_m is not None and pose.alt_m > 0:
+        distance = pose.alt_m
+    else:
+        return None
+    try:
+        east, north = ground_offset_m(position_px[0], position_px[1], width_px, height_px, focal, distance,
+                                      pose.heading_deg, pose.pitch_deg or 0.0, pose.roll_deg or 0.0)
+    except ValueError:
+        return None
+    return offset_to_latlon(pose.lat, pose.lon, east, north)

@@ -1,0 +1,261 @@
+"""Mission state from MAVLink messages, and the pose nearest in time to a frame.
+
+Pure: messages come in as plain dicts (pymavlink's ``msg.to_dict()``, keyed by field name
+plus ``mavpackettype``), stamped with the receiver's monotonic clock. Nothing here touches a
+socket; `scanner.mavlink_io` is the edge that feeds it.
+
+What is tracked, and from which message:
+
+* HEARTBEAT from the autopilot — ``armed`` (``base_mode`` bit MAV_MODE_FLAG_SAFETY_ARMED) and
+  the PX4 flight ``mode`` decoded from ``custom_mode`` (main mode in bits 16–23, sub mode in
+  bits 24–31, as in PX4's ``px4_custom_mode.h``). Each disarmed → armed edge starts a new
+  sortie (1-based), unless a flight log says otherwise (see `MissionTracker.set_sortie`).
+* EXTENDED_SYS_STATE — ``landed_state`` (ON_GROUND, IN_AIR, TAKEOFF, LANDING).
+* MISSION_CURRENT — the item being flown to (``seq``) and the mission size (``total``).
+* MISSION_ITEM_REACHED — the last item reached (PX4 repeats it about once a second; repeats are
+  idempotent here).
+* GLOBAL_POSITION_INT — lat/lon (1e-7 deg), altitude AMSL and above home (mm), heading
+  ``hdg`` (cdeg, 65535 = unknown).
+* ATTITUDE — roll, pitch, yaw (rad); yaw gives the heading when ``hdg`` is unknown.
+
+A frame's waypoint is the mission item the vehicle is flying towards when the frame was taken
+(MISSION_CURRENT): the frame lies on the leg that ends at that item.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, replace
+from typing import Any
+
+MAV_MODE_FLAG_SAFETY_ARMED = 0x80
+MAV_AUTOPILOT_INVALID = 8
+MAV_TYPE_GCS = 6
+
+PX4_MAIN_MODES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+}
+PX4_AUTO_SUB_MODES = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    7: "RTGS",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+}
+LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
+# Below this height above home, with no EXTENDED_SYS_STATE, the vehicle counts as on the ground.
+GROUND_REL_ALT_M = 0.5
+
+
+def decode_px4_mode(custom_mode: int) -> str:
+    """PX4 flight mode name for a HEARTBEAT ``custom_mode``, e.g. ``"AUTO.MISSION"``.
+
+    Unknown values give ``"UNKNOWN(0x…)"`` rather than an error: a newer PX4 may add modes.
+    """
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main)
+    if name is None:
+        return f"UNKNOWN(0x{custom_mode:08x})"
+    if name == "AUTO":
+        sub_name = PX4_AUTO_SUB_MODES.get(sub)
+        return f"AUTO.{sub_name}" if sub_name else f"AUTO.UNKNOWN({sub})"
+    return name
+
+
+@dataclass(frozen=True)
+class MissionState:
+    """Everything known about the vehicle at one instant. Unknown values are None."""
+
+    t_s: float = 0.0
+    armed: bool = False
+    mode: str | None = None
+    landed_state: str | None = None
+    sortie: int = 0
+    mission_seq: int | None = None
+    mission_total: int | None = None
+    last_reached_seq: int | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_m: float | None = None
+    rel_alt_m: float | None = None
+    heading_deg: float | None = None
+    roll_deg: float | None = None
+    pitch_deg: float | None = None
+
+    @property
+    def has_position(self) -> bool:
+        return self.lat_deg is not None and self.lon_deg is not None
+
+    @property
+    def in_air(self) -> bool:
+        """Armed and off the ground, by EXTENDED_SYS_STATE if known, else by height above home."""
+        if not self.armed:
+            return False
+        if self.landed_state is not None and self.landed_state != "UNDEFINED":
+            return self.landed_state != "ON_GROUND"
+        if self.rel_alt_m is not None:
+            return self.rel_alt_m > GROUND_REL_ALT_M
+        return False
+
+
+def is_autopilot_heartbeat(msg: dict[str, Any]) -> bool:
+    """True for a HEARTBEAT sent by an autopilot (not a GCS or companion)."""
+    return (
+        msg.get("mavpackettype") == "HEARTBEAT"
+        and msg.get("autopilot", MAV_AUTOPILOT_INVALID) != MAV_AUTOPILOT_INVALID
+        and msg.get("type") != MAV_TYPE_GCS
+    )
+
+
+def apply_message(state: MissionState, msg: dict[str, Any], t_s: float) -> MissionState:
+    """The state after receiving `msg` at monotonic time `t_s`. Unknown message types are ignored."""
+    kind = msg.get("mavpackettype")
+    if kind == "HEARTBEAT":
+        if not is_autopilot_heartbeat(msg):
+            return state
+        armed = bool(int(msg.get("base_mode", 0)) & MAV_MODE_FLAG_SAFETY_ARMED)
+        sortie = state.sortie + 1 if armed and not state.armed else state.sortie
+        return replace(state, t_s=t_s, armed=armed, sortie=sortie,
+                       mode=decode_px4_mode(int(msg.get("custom_mode", 0))))
+    if kind == "EXTENDED_SYS_STATE":
+        return replace(state, t_s=t_s,
+                       landed_state=LANDED_STATES.get(int(msg.get("landed_state", 0)), "UNDEFINED"))
+    if kind == "MISSION_CURRENT":
+        total = msg.get("total")
+        return replace(state, t_s=t_s, mission_seq=int(msg["seq"]),
+                       mission_total=int(total) if total not in (None, 0xFFFF) else state.mission_total)
+    if kind == "MISSION_ITEM_REACHED":
+        return replace(state, t_s=t_s, last_reached_seq=int(msg["seq"]))
+    if kind == "GLOBAL_POSITION_INT":
+        hdg = int(msg.get("hdg", 0xFFFF))
+        heading = hdg / 100.0 if hdg != 0xFFFF else state.heading_deg
+        return replace(state, t_s=t_s, lat_deg=msg["lat"] / 1e7, lon_deg=msg["lon"] / 1e7,
+                       alt_m=msg["alt"] / 1000.0, rel_alt_m=msg["relative_alt"] / 1000.0,
+                       heading_deg=heading)
+    if kind == "ATTITUDE":
+        yaw_deg = math.degrees(float(msg["yaw"])) % 360.0
+        return replace(state, t_s=t_s, roll_deg=math.degrees(float(msg["roll"])),
+                       pitch_deg=math.degrees(float(msg["pitch"])), heading_deg=yaw_deg)
+    return state
+
+
+class MissionTracker:
+    """The current `MissionState` plus a bounded history of states for nearest-in-time lookup.
+
+    A state is appended to the history on every pose-bearing message (GLOBAL_POSITION_INT,
+    ATTITUDE) and on every mission-progress change, so `nearest(t)` gives the pose and
+    mission state closest to a frame's capture time. The history keeps at most `history_s`
+    seconds and `max_samples` entries, so memory stays flat over hours.
+    """
+
+    def __init__(self, history_s: float = 30.0, max_samples: int = 4096) -> None:
+        self.state = MissionState()
+        self.history_s = history_s
+        self._times: deque[float] = deque(maxlen=max_samples)
+        self._states: deque[MissionState] = deque(maxlen=max_samples)
+        self.messages = 0
+
+    def update(self, msg: dict[str, Any], t_s: float) -> MissionState:
+        """Apply one message received at `t_s` (monotonic, non-decreasing) and return the new state."""
+        self.messages += 1
+        self.state = apply_message(self.state, msg, t_s)
+        if msg.get("mavpackettype") in _HISTORY_KINDS:
+            self._record(t_s)
+        return self.state
+
+    def set_sortie(self, sortie: int) -> None:
+        """Override the sortie number (from the flight executor's log, or a restored snapshot)."""
+        if sortie != self.state.sortie:
+            self.state = replace(self.state, sortie=sortie)
+            self._record(self.state.t_s)
+
+    def restore(self, sortie: int, armed: bool) -> None:
+        """Continue from a snapshot: the sortie count and whether the vehicle was armed then,
+        so a daemon restarted mid-sortie does not count the same sortie twice."""
+        self.state = replace(self.state, sortie=sortie, armed=armed)
+
+    def nearest(self, t_s: float) -> MissionState | None:
+        """The recorded state nearest in time to `t_s`, or None before any telemetry."""
+        if not self._times:
+            return None
+        i = bisect.bisect_left(self._times, t_s)
+        if i == 0:
+            return self._states[0]
+        if i >= len(self._times):
+            return self._states[-1]
+        before, after = self._times[i - 1], self._times[i]
+        return self._states[i - 1] if t_s - before <= after - t_s else self._states[i]
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def _record(self, t_s: float) -> None:
+        if self._times and t_s < self._times[-1]:
+            t_s = self._times[-1]
+        self._times.append(t_s)
+        self._states.append(self.state)
+        horizon = t_s - self.history_s
+        while len(self._times) > 1 and self._times[0] < horizon:
+            self._times.popleft()
+            self._states.popleft()
+
+
+_HISTORY_KINDS = frozenset({
+    "GLOBAL_POSITION_INT", "ATTITUDE", "HEARTBEAT", "MISSION_CURRENT",
+    "MISSION_ITEM_REACHED", "EXTENDED_SYS_STATE",
+})
+
+
+class FlightLogIndex:
+    """Sortie numbers and mission-seq → plan-waypoint maps from ``yard-plan fly``'s flight log.
+
+    Fed the log's events in order (`apply`), it knows the current flight sortie and, for each
+    sortie, which plan waypoint (route index) every mission item flies; None for items that
+    fly no plan waypoint (takeoff, speed changes, inserted transits, RTL).
+    """
+
+    def __init__(self) -> None:
+        self.sortie: int | None = None
+        self._maps: dict[int, list[int | None]] = {}
+
+    def apply(self, event: dict[str, Any]) -> None:
+        kind = event.get("event")
+        sortie = event.get("sortie")
+        if not isinstance(sortie, int):
+            return
+        if kind == "sortie_start":
+            self.sortie = sortie
+            mapping = event.get("seq_to_waypoint")
+            if isinstance(mapping, list):
+                self._maps[sortie] = [w if isinstance(w, int) else None for w in mapping]
+        elif kind == "item_reached":
+            seq, wp = event.get("seq"), event.get("waypoint")
+            if isinstance(seq, int) and seq >= 0:
+                known = self._maps.setdefault(sortie, [])
+                if seq >= len(known):
+                    known.extend([None] * (seq + 1 - len(known)))
+                if isinstance(wp, int):
+                    known[seq] = wp
+
+    def waypoint(self, sortie: int | None, seq: int | None) -> int | None:
+        """The plan waypoint that mission item `seq` of `sortie` flies, or None."""
+        if sortie is None or seq is None:
+            return None
+        mapping = self._maps.get(sortie)
+        if mapping is None or not 0 <= seq < len(mapping):
+            return None
+        return mapping[seq]

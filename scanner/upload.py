@@ -1,0 +1,272 @@
+"""Upload twins to the warehouse system through a durable outbox.
+
+Every twin handed to `Uploader.submit` is first written atomically into the outbox folder
+(``NNNNNNNN-<reason>.json``, in submission order); `Uploader.run` then POSTs the oldest file as
+``application/json`` with ``Authorization: Bearer <token>`` and deletes it only once the server
+answers 2xx. Anything else — a refused connection, a timeout, a 5xx or a 4xx — keeps the file
+and retries it with exponential backoff (`backoff_initial_s` doubling up to `backoff_max_s`).
+A restarted uploader finds the files left in the outbox and drains them first, so an accepted
+twin is never lost and never reordered.
+
+The token is kept out of every log line, repr and exception message. The HTTP layer is a
+`Transport` (default: `UrllibTransport`, the standard library's ``urllib.request``) so tests
+and other transports can be injected.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import re
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from scanner.errors import BadParameter
+
+log = logging.getLogger(__name__)
+
+OUTBOX_NAME = re.compile(r"^(\d{8})-[a-z0-9-]+\.json$")
+TOKEN_ENV = "YARDSCAN_TOKEN"
+STOP_POLL_S = 0.2
+
+
+class UploadError(BadParameter):
+    """The uploader cannot be set up (bad URL, unreadable token file, unusable outbox)."""
+
+
+class TransportError(UploadError):
+    """One POST did not reach a server answer (refused, reset, timed out)."""
+
+
+class Transport(Protocol):
+    def post(self, url: str, body: bytes, headers: Mapping[str, str], timeout_s: float) -> int:
+        """POST `body` and return the HTTP status; raise TransportError if no answer came back."""
+
+
+class UrllibTransport:
+    """POST with ``urllib.request``; any HTTP status is returned, network failures raise."""
+
+    def post(self, url: str, body: bytes, headers: Mapping[str, str], timeout_s: float) -> int:
+        request = urllib.request.Request(url, data=body, headers=dict(headers), method="POST")
+        try:
+            with urllib.request.urlopen(request, timeout=timeout_s) as response:
+                response.read()
+                return int(response.status)
+        except urllib.error.HTTPError as exc:
+            exc.close()
+            return int(exc.code)
+        except (urllib.error.URLError, OSError, TimeoutError) as exc:
+            reason = getattr(exc, "reason", exc)
+            raise TransportError(str(reason)) from None
+
+
+def read_token(token_file: str | os.PathLike[str] | None, env: Mapping[str, str] = os.environ) -> str | None:
+    """The bearer token: the first line of `token_file` if given, else ``$YARDSCAN_TOKEN``, else None."""
+    if token_file is not None:
+        try:
+            text = Path(token_file).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise UploadError(f"cannot read token file {token_file}: {exc.strerror}") from None
+        token = text.strip().splitlines()[0].strip() if text.strip() else ""
+        if not token:
+            raise UploadError(f"token file {token_file} is empty")
+        return token
+    token = env.get(TOKEN_ENV, "").strip()
+    return token or None
+
+
+def check_upload_url(url: str) -> str:
+    if not re.match(r"^https?://[^/\s]+", url):
+        raise UploadError(f"--upload needs an http:// or https:// URL, got {url!r}")
+    return url
+
+
+def redact_url(url: str) -> str:
+    """The URL without user:password and without the query string, for logs."""
+    scheme, _, rest = url.partition("://")
+    host, slash, path = rest.partition("/")
+    host = host.rsplit("@", 1)[-1]
+    return f"{scheme}://{host}{slash}{path.split('?', 1)[0]}"
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` via a temp file in the same folder, fsync and `os.replace`."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+class Outbox:
+    """A folder of payloads waiting for upload, oldest first."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UploadError(f"cannot create outbox {folder}: {exc.strerror}") from None
+
+    def pending(self) -> list[Path]:
+        return sorted(p for p in self.folder.iterdir() if OUTBOX_NAME.match(p.name))
+
+    def put(self, body: bytes, reason: str) -> Path:
+        files = self.pending()
+        seq = int(OUTBOX_NAME.match(files[-1].name).group(1)) + 1 if files else 1
+        label = re.sub(r"[^a-z0-9-]+", "-", reason.lower()).strip("-") or "twin"
+        path = self.folder / f"{seq:08d}-{label[:40]}.json"
+        write_atomic(path, body)
+        return path
+
+
+@dataclass
+class UploadStatus:
+    sent: int = 0
+    failures: int = 0
+    pending: int = 0
+    last_status: int | None = None
+
+    @property
+    def label(self) -> str:
+        if self.pending == 0:
+            return "ok" if self.sent else "idle"
+        return f"{self.pending} queued"
+
+
+class Uploader:
+    """POSTs outbox files in order until each is accepted; `submit` adds one, `run` drains."""
+
+    def __init__(
+        self,
+        url: str,
+        outbox_dir: Path,
+        *,
+        token: str | None = None,
+        transport: Transport | None = None,
+        timeout_s: float = 10.0,
+        backoff_initial_s: float = 1.0,
+        backoff_max_s: float = 60.0,
+    ) -> None:
+        self.url = check_upload_url(url)
+        self.outbox = Outbox(outbox_dir)
+        self._token = token
+        self.transport: Transport = transport or UrllibTransport()
+        self.timeout_s = timeout_s
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self.status = UploadStatus(pending=len(self.outbox.pending()))
+        self._wake = asyncio.Event()
+        self._failing = False
+
+    def __repr__(self) -> str:
+        return f"Uploader({redact_url(self.url)!r}, outbox={str(self.outbox.folder)!r})"
+
+    def submit(self, twin: Mapping[str, Any], reason: str) -> Path:
+        """Queue `twin` durably for upload; returns its outbox file."""
+        body = json.dumps(twin, separators=(",", ":"), allow_nan=False).encode("utf-8")
+        path = self.outbox.put(body, reason)
+        self.status.pending = len(self.outbox.pending())
+        self._wake.set()
+        return path
+
+    async def run(self, stop: asyncio.Event, *, flush_timeout_s: float = 10.0) -> None:
+        """Drain the outbox until `stop`; then keep trying for `flush_timeout_s` before returning."""
+        backoff_s = self.backoff_initial_s
+        while not stop.is_set():
+            delivered = await self.drain_once()
+            if delivered:
+                backoff_s = self.backoff_initial_s
+                await self._nap(stop, None)
+            else:
+                await self._nap(stop, backoff_s)
+                backoff_s = min(backoff_s * 2, self.backoff_max_s)
+            self._wake.clear()
+        await self.flush(flush_timeout_s)
+
+    async def flush(self, timeout_s: float) -> bool:
+        """Try to empty the outbox within `timeout_s`; True if it is empty."""
+        deadline = time.monotonic() + timeout_s
+        backoff_s = min(self.backoff_initial_s, 0.5)
+        while self.outbox.pending():
+            if await self.drain_once():
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                log.warning("upload: %d twin(s) left in the outbox %s; a restart will send them",
+                            len(self.outbox.pending()), self.outbox.folder)
+                return False
+            await asyncio.sleep(min(backoff_s, remaining))
+            backoff_s = min(backoff_s * 2, self.backoff_max_s)
+        return True
+
+    async def drain_once(self) -> bool:
+        """POST pending files oldest first; True if the outbox ended up empty."""
+        for path in self.outbox.pending():
+            try:
+                body = path.read_bytes()
+            except FileNotFoundError:
+                continue
+            status = await asyncio.to_thread(self._post, body)
+            self.status.last_status = status
+            if status is not None and 200 <= status < 300:
+                path.unlink(missing_ok=True)
+                self.status.sent += 1
+                self.status.pending = len(self.outbox.pending())
+                if self._failing:
+                    log.warning("upload to %s recovered", redact_url(self.url))
+                    self._failing = False
+                log.info("uploaded %s to %s (HTTP %d)", path.name, redact_url(self.url), status)
+                continue
+            self.status.failures += 1
+            self.status.pending = len(self.outbox.pending())
+            return False
+        return True
+
+    async def _nap(self, stop: asyncio.Event, delay_s: float | None) -> None:
+        """Sleep until `submit` wakes us, `stop` is set, or `delay_s` passes (None: no limit)."""
+        deadline = None if delay_s is None else time.monotonic() + delay_s
+        while not stop.is_set() and not self._wake.is_set():
+            remaining = STOP_POLL_S if deadline is None else deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            try:
+                async with asyncio.timeout(min(remaining, STOP_POLL_S)):
+                    await self._wake.wait()
+            except TimeoutError:
+                pass
+
+    def _post(self, body: bytes) -> int | None:
+        headers = {"Content-Type": "application/json", "User-Agent": "yardscan-daemon/1"}
+        if self._token:
+            headers["Authorization"] = f"Bearer {self._token}"
+        try:
+            status = self.transport.post(self.url, body, headers, self.timeout_s)
+        except TransportError as exc:
+            self._log_failure(f"no answer ({exc})")
+            return None
+        if not 200 <= status < 300:
+            self._log_failure(f"HTTP {status}")
+        return status
+
+    def _log_failure(self, what: str) -> None:
+        if not self._failing:
+            log.warning("upload to %s failed: %s; kept in %s, retrying with backoff",
+                        redact_url(self.url), what, self.outbox.folder)
+            self._failing = True

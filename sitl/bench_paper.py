@@ -1,0 +1,187 @@
+"""`yard-sitl bench-paper`: the paper's Tables 2 (indoor) and 3 (outdoor), reproduced offline.
+
+For every preset (indoor 5, 22, 30, 43, 90 products on ``missions/hall.geojson``; outdoor 4, 12,
+21, 67, 98 on ``missions/demo-yard.geojson``) it runs the real commands for ground truth and
+plan (``yard-sitl scenario --preset``, ``yard-plan plan``), then flies the plan offline: poses
+along every sortie at the planned speed (`sitl.poses.sample_poses`), sampled so that the ground
+moves a third of the along-track footprint between frames, each rendered at 4K under the
+preset's condition (frames with no tag in view are not rendered: they cannot change the twin) (`sitl.render.Renderer`) and handed, with its exact pose, to the scanner core
+(`scanner.pipeline` + `scanner.graph`, exactly what ``yard-scan frames`` and the daemon run).
+This is the offline path the issue allows: ``yard-sitl video`` + ``yard-scan frames`` without
+the lossy MP4 round trip, and without the live stream's pose–frame latency (see the demo).
+The twin is evaluated with `sitl.evaluate` and the rows are written beside the paper's numbers
+to ``benchmarks/results/paper_tables.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sitl.errors import DemoError
+
+log = logging.getLogger(__name__)
+
+INDOOR_YARD = Path("missions/hall.geojson")
+OUTDOOR_YARD = Path("missions/demo-yard.geojson")
+RESULTS = Path("benchmarks/results/paper_tables.md")
+# The paper's Tables 2 and 3: products → (detected, accuracy %, trustability).
+PAPER = {
+    "indoor": {5: (5, 100, 4.0), 22: (18, 94, 4.0), 30: (25, 94, 3.8), 43: (36, 94, 3.8), 90: (78, 94, 3.8)},
+    "outdoor": {4: (4, 100, 4.1), 12: (12, 90, 3.9), 21: (18, 83, 3.6), 67: (58, 82, 3.5), 98: (87, 80, 3.3)},
+}
+
+
+@dataclass(frozen=True)
+class Row:
+    environment: str
+    products: int
+    metrics: dict[str, Any]
+    frames: int
+    wall_s: float
+    ms_per_frame: float
+
+
+def run_tool(argv: list[str], log_path: Path) -> None:
+    from sitl.demo import command
+
+    with log_path.open("w") as f:
+        proc = subprocess.run(command(*argv), stdout=f, stderr=subprocess.STDOUT, timeout=600)
+    if proc.returncode != 0:
+        tail = log_path.read_text(errors="replace").strip().splitlines()[-1:]
+        raise DemoError(f"{' '.join(argv[:2])} failed ({proc.returncode}): {' '.join(tail)} (log: {log_path})")
+
+
+def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bool) -> tuple[dict[str, Any], int, float]:
+    """Render the planned flight and scan it; returns (twin, frames, scanner ms per frame)."""
+    from tqdm import tqdm
+
+    from planner.camera import CameraModel
+    from scanner.graph import TrustGraph
+    from scanner.model import Pose
+    from scanner.pipeline import Pipeline, PipelineConfig
+    from scanner.twin import build_twin, twin_parameters
+    from scanner.twin_io import write_twin
+    from sitl.conditions import condition
+    from sitl.demo import plan_camera
+    from sitl.poses import load_flight_plan, pose_to_wgs84, sample_poses
+    from sitl.render import Renderer
+    from sitl.scenario_io import read_scenario
+
+    scenario = read_scenario(workdir / "scenario.json")
+    plan = json.loads((workdir / "plan.json").read_text())
+    speed_m_s, along_m, w_px, h_px = plan_camera(plan)
+    fps = speed_m_s / (along_m / 3.0)
+    flight = load_flight_plan(workdir / "plan.json", scenario)
+    poses = list(sample_poses(flight.tracks, flight.speed_m_s, fps))
+    camera = CameraModel(image_w_px=w_px, image_h_px=h_px)
+    renderer = Renderer(scenario, camera)
+    cond = condition(condition_name, seed)
+    config = PipelineConfig(tag_size_m=float(plan["tag"]["size_m"]), camera=camera)
+    pipeline, graph = Pipeline(config), TrustGraph()
+    tags_m = np.array([[p.x_m, p.y_m, p.height_m] for p in scenario.products], float)
+    margin_px = 0.2 * min(w_px, h_px)  # a tag partly inside the frame still counts as in view
+    scan_s = 0.0
+    scanned = 0
+    for i, tp in enumerate(tqdm(poses, desc=f"{workdir.name}", unit="frame", disable=not show_progress,
+                                file=sys.stderr)):
+        if not _any_in_view(camera, tp.pose, tags_m, margin_px):
+            continue  # nothing to see: the scanner would find no tag, so skip the 4K render
+        scanned += 1
+        image = renderer.render(tp.pose, cond, i)
+        lat, lon = pose_to_wgs84(scenario, tp.pose)
+        pose = Pose(lat=lat, lon=lon, alt_m=tp.pose.alt_m, heading_deg=tp.pose.heading_deg,
+                    roll_deg=tp.pose.roll_deg, pitch_deg=tp.pose.pitch_deg, sortie=tp.sortie, waypoint=tp.waypoint)
+        t0 = time.perf_counter()
+        graph.update(pipeline.process_frame(image, pose, i, tp.time_s))
+        scan_s += time.perf_counter() - t0
+    twin = build_twin(graph, params=twin_parameters(config), source={"kind": "frames", "uri": f"render:{condition_name}"})
+    write_twin(workdir / "twin.json", twin)
+    return twin, scanned, 1000.0 * scan_s / max(1, scanned)
+
+
+def _any_in_view(camera: Any, pose: Any, points_m: np.ndarray, margin_px: float) -> bool:
+    from sitl.render import project_points
+
+    if len(points_m) == 0:
+        return False
+    uv, depth = project_points(camera, pose, points_m)
+    inside = ((depth > 0) & (uv[:, 0] > -margin_px) & (uv[:, 0] < camera.image_w_px + margin_px)
+              & (uv[:, 1] > -margin_px) & (uv[:, 1] < camera.image_h_px + margin_px))
+    return bool(inside.any())
+
+
+def run_preset(environment: str, products: int, out: Path, seed: int, show_progress: bool) -> Row:
+    from sitl.evaluate import evaluate, to_json
+    from sitl.scenario_io import read_scenario
+
+    workdir = out / f"{environment}-{products}"
+    workdir.mkdir(parents=True, exist_ok=True)
+    yard = INDOOR_YARD if environment == "indoor" else OUTDOOR_YARD
+    started = time.monotonic()
+    run_tool(["yard-sitl", "scenario", str(yard), "--preset", f"{environment}-{products}", "--seed", str(seed),
+              "-o", str(workdir / "scenario.json")], workdir / "scenario.log")
+    run_tool(["yard-plan", "plan", str(yard), "-o", str(workdir)], workdir / "plan.log")
+    twin, frames, ms = fly_offline(workdir, environment, seed, show_progress)
+    e = evaluate(twin, read_scenario(workdir / "scenario.json"), label=f"{environment}-{products}")
+    metrics = to_json(e)
+    (workdir / "eval.json").write_text(json.dumps(metrics, indent=1))
+    return Row(environment, products, metrics, frames, time.monotonic() - started, ms)
+
+
+def _fmt(v: Any, digits: int = 1) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def table(rows: list[Row], environment: str) -> str:
+    paper = PAPER[environment]
+    lines = ["| Products | Paper: detected | Ours: detected | Paper: accuracy (%) | Ours: accuracy (%) | "
+             "Paper: trust | Ours: trust | Relations correct (%) | Median err (cm) | p95 err (cm) | Frames scanned |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in sorted((r for r in rows if r.environment == environment), key=lambda r: r.products):
+        m = r.metrics
+        pd, pa, pt = paper.get(r.products, (None, None, None))
+        lines.append(f"| {r.products} | {pd} | {m['detected']} | {pa} | {_fmt(m['accuracy_pct'], 0)} | {pt} | "
+                     f"{_fmt(m['mean_trust'])} | {_fmt(m['relation_accuracy_pct'], 0)} | "
+                     f"{_fmt(m['median_error_cm'], 2)} | {_fmt(m['p95_error_cm'], 2)} | {r.frames} |")
+    return "\n".join(lines)
+
+
+def write_results(rows: list[Row], path: Path, command_line: str) -> str:
+    text = ["# The paper's Tables 2 and 3, reproduced", "",
+            f"Made by `{command_line}` (offline: scenario and plan by the real commands, the planned flight "
+            "rendered at 4K with exact poses and scanned by the scanner core; see `sitl/bench_paper.py`).", "",
+            "Accuracy is the paper's metric: the share of detected products within 2 cm of the truth, after "
+            "the best rigid alignment of the twin's metric layout.", ""]
+    for env, title in (("indoor", "Table 2 — indoor"), ("outdoor", "Table 3 — outdoor")):
+        if any(r.environment == env for r in rows):
+            text += [f"## {title}", "", table(rows, env), ""]
+    total_frames = sum(r.frames for r in rows)
+    if rows:
+        text.append(f"{total_frames} frames in {sum(r.wall_s for r in rows):.0f} s; scanner core "
+                    f"{sum(r.ms_per_frame * r.frames for r in rows) / max(1, total_frames):.1f} ms per 4K frame "
+                    "(mean, including rendering-free pipeline time only).")
+    body = "\n".join(text) + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(body, encoding="utf-8")
+    tmp.replace(path)
+    return body
+
+
+def run_bench(presets: list[tuple[str, int]], out: Path, results: Path, seed: int, show_progress: bool,
+              command_line: str) -> str:
+    rows: list[Row] = []
+    for environment, products in presets:
+        log.info("preset %s-%d", environment, products)
+        rows.append(run_preset(environment, products, out, seed, show_progress))
+        write_results(rows, results, command_line)  # progress survives an interrupted run
+    return write_results(rows, results, command_line)

@@ -1,0 +1,104 @@
+"""`yard-sitl demo` and `yard-sitl bench-paper`: the whole simulated system, and the paper's tables."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+from pathlib import Path
+
+from sitl.errors import ScenarioError
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    from sitl.demo import DEFAULT_OUT, DEFAULT_YARD, DemoConfig
+
+    d = DemoConfig()
+    p = sub.add_parser(
+        "demo", help="fly the whole system on loopback: vehicle + camera stream, plan, fly, scan, eval",
+        description="Runs the simulated vehicle with its live camera, yard-plan plan, yard-plan fly and "
+                    "yard-scan run as separate processes on 127.0.0.1, then yard-sitl eval; prints the "
+                    "paper-style table. Outputs (plan, twin, eval, preview, logs) go to --out.")
+    p.add_argument("--yard", type=Path, default=DEFAULT_YARD, help=f"yard GeoJSON (default {DEFAULT_YARD})")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--products", type=int, default=None, help="products to place (default: the scenario's, 30)")
+    p.add_argument("--condition", default=d.condition,
+                   help=f"imaging condition preset: indoor, outdoor, low-light, rain, … (default {d.condition})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"scenario and condition seed (default {d.seed})")
+    p.add_argument("--speed-factor", type=float, default=None,
+                   help="simulated time per wall-clock second (default: the largest the camera rate allows)")
+    p.add_argument("--max-fps", type=float, default=d.max_fps,
+                   help=f"camera frames per second this machine can render and scan (default {d.max_fps:g}); "
+                        "bounds the automatic speed factor")
+    p.add_argument("--battery-wh", type=float, default=None, help="battery for plan and vehicle (default: the planner's 77)")
+    p.add_argument("--timeout-s", type=float, default=d.timeout_s, help=f"give up on the flight after this (default {d.timeout_s:.0f})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=run_demo_cmd)
+
+    p = sub.add_parser(
+        "bench-paper", help="reproduce the paper's Tables 2 and 3 (indoor/outdoor presets) offline",
+        description="For each preset: yard-sitl scenario, yard-plan plan, the planned flight rendered at 4K "
+                    "and scanned by the scanner core, yard-sitl eval; writes the tables beside the paper's.")
+    p.add_argument("--presets", default="all",
+                   help="comma-separated presets, e.g. indoor-5,outdoor-98, or 'indoor', 'outdoor', 'all' (default)")
+    p.add_argument("--out", type=Path, default=Path("out/bench-paper"), help="work folder (default out/bench-paper)")
+    p.add_argument("--results", type=Path, default=Path("benchmarks/results/paper_tables.md"),
+                   help="the Markdown tables (default benchmarks/results/paper_tables.md)")
+    p.add_argument("--seed", type=int, default=0, help="scenario and condition seed (default 0)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(run=run_bench_cmd)
+
+
+def parse_presets(text: str) -> list[tuple[str, int]]:
+    from sitl.bench_paper import PAPER
+
+    everything = [(env, n) for env in ("indoor", "outdoor") for n in PAPER[env]]
+    out: list[tuple[str, int]] = []
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        if item == "all":
+            out += everything
+        elif item in PAPER:
+            out += [(item, n) for n in PAPER[item]]
+        else:
+            env, _, n = item.partition("-")
+            if env not in PAPER or not n.isdigit() or int(n) not in PAPER[env]:
+                raise ScenarioError(f"unknown preset {item!r}: use indoor-N or outdoor-N with the paper's counts "
+                                    f"(indoor {sorted(PAPER['indoor'])}, outdoor {sorted(PAPER['outdoor'])})")
+            out.append((env, int(n)))
+    if not out:
+        raise ScenarioError("--presets names no preset")
+    return out
+
+
+def run_bench_cmd(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    from sitl.bench_paper import run_bench
+
+    presets = parse_presets(args.presets)
+    line = "yard-sitl bench-paper" + ("" if args.presets == "all" else f" --presets {shlex.quote(args.presets)}")
+    print(run_bench(presets, args.out, args.results, args.seed, not args.no_progress, line), end="")
+    print(f"written {args.results}", file=sys.stderr)
+    return 0
+
+
+def run_demo_cmd(args: argparse.Namespace) -> int:
+    from sitl.demo import DemoConfig, run_demo
+
+    if args.products is not None and args.products < 1:
+        raise ScenarioError("--products must be at least 1")
+    if args.speed_factor is not None and not 0 < args.speed_factor <= 100:
+        raise ScenarioError("--speed-factor must lie in (0, 100]")
+    config = DemoConfig(yard=args.yard, out=args.out, products=args.products, condition=args.condition,
+                        seed=args.seed, speed_factor=args.speed_factor, max_fps=args.max_fps,
+                        battery_wh=args.battery_wh, timeout_s=args.timeout_s)
+    result = asyncio.run(run_demo(config, show_progress=not args.no_progress))
+    print()
+    print(result.table_md.strip())
+    s = result.scanner_summary
+    if s:
+        print(f"\nscanner: {s.get('frames_processed', 0)} frames processed, {s.get('frames_dropped', 0)} dropped, "
+              f"{s.get('frames_skipped_ground', 0)} on the ground, {s.get('frames_corrupt', 0)} corrupt")
+    print(f"demo finished in {result.wall_s:.0f} s at speed factor {result.speed_factor:g} "
+          f"({result.fps:.1f} fps); outputs in {result.out}/")
+    return 0

@@ -1,0 +1,193 @@
+"""`yard-sitl scenario | render | video | stream | eval`: the synthetic yard and its camera."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import tempfile
+from pathlib import Path
+
+from planner.camera import DEFAULT_HFOV_DEG, CameraModel
+from sitl.conditions import PRESETS as CONDITIONS
+from sitl.errors import RenderError, ScenarioError
+from sitl.scenario import PRESETS as SCENARIO_PRESETS
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scenario", help="place products in a yard: scenario.json + products.geojson")
+    p.add_argument("yard", help="yard GeoJSON (the planner's conventions)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--products", type=int, help="number of products (default 30, or the preset's)")
+    g.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), help="the paper's product counts")
+    p.add_argument("--environment", choices=("indoor", "outdoor"), help="ground texture (default: preset's or outdoor)")
+    p.add_argument("--seed", type=int, default=0, help="placement seed (default 0)")
+    p.add_argument("--ring-share", type=float, default=0.7, help="share of products with a ring (default 0.7)")
+    p.add_argument("--tag-size-m", type=float, default=0.20, help="QR symbol side in metres (default 0.20)")
+    p.add_argument("--tag-modules", type=int, default=25, help="QR modules across (default 25 = version 2)")
+    p.add_argument("-o", "--output", default="scenario.json", help="output path (default scenario.json)")
+    p.set_defaults(run=run_scenario)
+
+    p = sub.add_parser("render", help="render one camera frame")
+    p.add_argument("scenario", help="scenario.json")
+    p.add_argument("--pose", required=True, metavar="LAT,LON,ALT,HEADING[,ROLL,PITCH]",
+                   help="camera position (deg, deg, m above ground, deg from north) and attitude (deg)")
+    _add_camera_args(p)
+    p.add_argument("--speed-m-s", type=float, default=5.0, help="ground speed for motion blur (default 5)")
+    p.add_argument("-o", "--output", default="frame.png", help="output image (default frame.png)")
+    p.set_defaults(run=run_render)
+
+    p = sub.add_parser("video", help="render a planned flight offline to MP4 + flight.poses.csv")
+    p.add_argument("scenario", help="scenario.json")
+    p.add_argument("plan", help="plan.json from yard-plan")
+    _add_camera_args(p)
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    p.add_argument("--sortie", type=int, action="append", help="only this sortie (repeatable; default all)")
+    p.add_argument("--max-frames", type=int, help="stop after this many frames")
+    p.add_argument("-o", "--output", default="flight.mp4", help="output video (default flight.mp4)")
+    p.set_defaults(run=run_video)
+
+    p = sub.add_parser("stream", help="serve the live camera of a MAVLink vehicle as MJPEG over HTTP")
+    p.add_argument("scenario", help="scenario.json")
+    _add_camera_args(p, default_size="1920x1080")
+    p.add_argument("--mavlink", default="udpin:127.0.0.1:14551",
+                   help="pymavlink connection the vehicle sends to (default udpin:127.0.0.1:14551)")
+    p.add_argument("--port", type=int, default=8554, help="HTTP port on 127.0.0.1 (default 8554)")
+    p.add_argument("--fps", type=float, default=15.0, help="frames per second rendered (default 15)")
+    p.add_argument("--quality", type=int, default=85, help="JPEG quality (default 85)")
+    p.add_argument("--duration-s", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
+    p.set_defaults(run=run_stream)
+
+    p = sub.add_parser("eval", help="compare a twin with the ground truth (JSON + Markdown)")
+    p.add_argument("twin", help="twin.json from yard-scan")
+    p.add_argument("scenario", help="scenario.json")
+    p.add_argument("--tau-m", type=float, help="direction threshold in metres (default: the twin's tau_m)")
+    p.add_argument("--margin-m", type=float, default=0.02, help="accuracy margin (default 0.02 m, the paper's)")
+    p.add_argument("--label", help="row label in the table (default: the scenario's preset or count)")
+    p.add_argument("-o", "--output", help="output stem (default: beside the twin, <twin>.eval.json/.md)")
+    p.set_defaults(run=run_eval)
+
+
+def _add_camera_args(p: argparse.ArgumentParser, default_size: str = "3840x2160") -> None:
+    p.add_argument("--condition", default="indoor", choices=sorted(CONDITIONS),
+                   help="imaging condition preset (default indoor)")
+    p.add_argument("--condition-seed", type=int, default=0, help="seed of the condition's randomness (default 0)")
+    p.add_argument("--size", default=default_size, metavar="WxH",
+                   help=f"image size; same field of view, intrinsics scaled (default {default_size})")
+    p.add_argument("--hfov-deg", type=float, default=DEFAULT_HFOV_DEG,
+                   help=f"horizontal field of view (default {DEFAULT_HFOV_DEG})")
+
+
+def camera_from_args(args: argparse.Namespace) -> CameraModel:
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+        if w < 16 or h < 16 or w > 8192 or h > 8192:
+            raise ValueError
+        return CameraModel(hfov_deg=args.hfov_deg, image_w_px=w, image_h_px=h)
+    except ValueError:
+        raise ScenarioError(f"--size must be WxH between 16 and 8192 pixels with a valid --hfov-deg, "
+                            f"got {args.size!r}") from None
+
+
+def parse_pose(text: str) -> tuple[float, float, float, float, float, float]:
+    """LAT,LON,ALT,HEADING[,ROLL,PITCH] → six floats."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) not in (4, 6) or not all(math.isfinite(v) for v in vals):
+        raise ScenarioError(f"--pose must be LAT,LON,ALT,HEADING[,ROLL,PITCH] in numbers, got {text!r}")
+    if not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 180):
+        raise ScenarioError(f"--pose latitude/longitude out of range: {vals[0]}, {vals[1]}")
+    if vals[2] <= 0:
+        raise ScenarioError(f"--pose altitude must be positive, got {vals[2]}")
+    return tuple(vals + [0.0, 0.0])[:6]  # type: ignore[return-value]
+
+
+def run_scenario(args: argparse.Namespace) -> int:
+    from sitl.scenario import LayoutSpec, RingSpec, TagSpec, place_products, preset_counts
+    from sitl.scenario_io import load_free_area, write_scenario
+
+    if args.preset:
+        environment, n = preset_counts(args.preset)
+    else:
+        environment, n = "outdoor", args.products if args.products is not None else 30
+    environment = args.environment or environment
+    tag = TagSpec(args.tag_size_m, args.tag_modules)
+    spec = LayoutSpec(ring_share=args.ring_share, tag=tag, ring=RingSpec.for_tag(tag))
+    free_area, frame = load_free_area(args.yard)
+    scenario = place_products(free_area, n, args.seed, spec, environment, args.preset)
+    scenario = scenario.with_origin(frame.origin_lat, frame.origin_lon)
+    out, geo = write_scenario(args.output, scenario)
+    rings = sum(p.has_ring for p in scenario.products)
+    print(f"{len(scenario.products)} products ({rings} with rings, {environment}) -> {out}, {geo}")
+    return 0
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from sitl.conditions import condition
+    from sitl.poses import pose_from_wgs84
+    from sitl.render import Renderer
+    from sitl.scenario_io import read_scenario
+
+    scenario = read_scenario(args.scenario)
+    camera = camera_from_args(args)
+    lat, lon, alt, heading, roll, pitch = parse_pose(args.pose)
+    pose = pose_from_wgs84(scenario, lat, lon, alt, heading, roll, pitch)
+    cond = condition(args.condition, args.condition_seed)
+    img = Renderer(scenario, camera).render(pose, cond, speed_m_s=args.speed_m_s)
+    write_image_atomic(args.output, img)
+    print(f"{args.output}: {camera.image_w_px}x{camera.image_h_px} {args.condition}")
+    return 0
+
+
+def write_image_atomic(path: str | os.PathLike[str], img) -> None:
+    import cv2
+
+    p = Path(path)
+    suffix = p.suffix.lower() or ".png"
+    if suffix not in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"):
+        raise ScenarioError(f"{p}: unsupported image type {suffix!r}")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(suffix, img)
+    if not ok:
+        raise RenderError(f"{p}: cannot encode the image")
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=suffix, dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(buf.tobytes())
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run_video(args: argparse.Namespace) -> int:
+    from sitl.video import render_video
+
+    camera = camera_from_args(args)
+    result = render_video(args.scenario, args.plan, args.output, camera=camera, fps=args.fps,
+                          condition_name=args.condition, condition_seed=args.condition_seed,
+                          sorties=args.sortie, max_frames=args.max_frames, progress=True)
+    print(f"{result.video_path}: {result.frames} frames, {result.duration_s:.1f} s; poses -> {result.poses_path}")
+    return 0
+
+
+def run_stream(args: argparse.Namespace) -> int:
+    from sitl.stream import StreamConfig, serve
+
+    camera = camera_from_args(args)
+    cfg = StreamConfig(scenario_path=args.scenario, camera=camera, mavlink=args.mavlink, port=args.port,
+                       fps=args.fps, jpeg_quality=args.quality, condition_name=args.condition,
+                       condition_seed=args.condition_seed, duration_s=args.duration_s)
+    serve(cfg)
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from sitl.evaluate import run_eval_files
+
+    md = run_eval_files(args.twin, args.scenario, output_stem=args.output, tau_m=args.tau_m,
+                        margin_m=args.margin_m, label=args.label)
+    print(md, end="")
+    return 0

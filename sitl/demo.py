@@ -1,0 +1,395 @@
+"""`yard-sitl demo`: the whole system as separate processes on loopback, like the real airframe.
+
+Steps (each a real command; their output goes to ``OUT/logs/<step>.log``):
+
+1. ``yard-sitl scenario`` — the synthetic yard's ground truth (products, tags, rings);
+2. ``yard-plan plan`` — the sweep, its sorties and ``plan.json``;
+3. ``yard-sitl vehicle`` — the simulated PX4 vehicle at the demo's speed factor, sending MAVLink
+   to three loopback ports: the flight executor's, the scanner daemon's and the camera's;
+4. ``yard-sitl stream`` — the live camera: follows the vehicle's pose over MAVLink and serves
+   MJPEG over HTTP on 127.0.0.1;
+5. ``yard-scan run`` — the onboard daemon, reading that stream and its own MAVLink link, keyed to
+   the mission through the executor's ``flight-log.jsonl``;
+6. ``yard-plan fly`` — flies every sortie with its recharges; the demo waits for it;
+7. the daemon gets SIGTERM (it flushes the twin and exits 0), the camera and vehicle are
+   stopped, and ``yard-sitl eval`` compares the twin with the ground truth and prints the
+   paper-style table.
+
+Frame rate. Between two frames the ground must move less than a third of the footprint along
+track, so the camera rate scales with the speed factor F:
+``fps = F · speed_m_s / (footprint_h_m / 3)``. `choose_speed_factor` picks the largest F whose
+rate the machine can render and scan (`max_fps`), unless ``--speed-factor`` forces one.
+
+All ports are free ports on 127.0.0.1 chosen at start, so a demo never meets a real PX4 on
+14540/14550 or another demo.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sitl.errors import DemoError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_YARD = Path("missions/demo-yard.geojson")
+DEFAULT_OUT = Path("out/demo")
+FOOTPRINT_FRACTION = 1.0 / 3.0
+STOP_TIMEOUT_S = 20.0
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    yard: Path = DEFAULT_YARD
+    out: Path = DEFAULT_OUT
+    products: int | None = None
+    condition: str = "indoor"
+    seed: int = 0
+    speed_factor: float | None = None
+    max_fps: float = 6.0
+    battery_wh: float | None = None
+    timeout_s: float = 1800.0
+    extra_plan_args: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Ports:
+    api_udp: int
+    scanner_udp: int
+    camera_udp: int
+    stream_tcp: int
+
+    @classmethod
+    def free(cls) -> Ports:
+        return cls(free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM),
+                   free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM))
+
+
+@dataclass
+class DemoResult:
+    out: Path
+    wall_s: float
+    speed_factor: float
+    fps: float
+    table_md: str
+    metrics: dict[str, Any] = field(default_factory=dict)
+    scanner_summary: dict[str, Any] = field(default_factory=dict)
+
+
+def free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def required_fps(speed_factor: float, speed_m_s: float, footprint_h_m: float) -> float:
+    """Frames per wall-clock second so the ground moves < a third of the footprint between frames."""
+    return speed_factor * speed_m_s / (footprint_h_m * FOOTPRINT_FRACTION)
+
+
+def choose_speed_factor(speed_m_s: float, footprint_h_m: float, max_fps: float, cap: float = 50.0) -> float:
+    """The largest speed factor (≤ `cap`, ≥ 1) whose required frame rate fits in `max_fps`."""
+    f = max_fps * footprint_h_m * FOOTPRINT_FRACTION / speed_m_s
+    return max(1.0, min(cap, math.floor(f * 10) / 10))
+
+
+def command(tool: str, *args: str) -> list[str]:
+    """argv for one of our console scripts, run from the same environment as this process."""
+    script = Path(sys.executable).parent / tool
+    if script.exists():
+        return [str(script), *args]
+    module = {"yard-plan": "planner.cli", "yard-scan": "scanner.cli", "yard-sitl": "sitl.cli"}[tool]
+    return [sys.executable, "-m", module, *args]
+
+
+_CLI_MODULES = {"yard-plan": "planner.cli", "yard-scan": "scanner.cli", "yard-sitl": "sitl.cli"}
+# Subcommands that live in their own module (`add_parser(subparsers)` + `set_defaults(run=…)`),
+# used directly while the tool's dispatcher does not register them yet.
+_SUBCOMMAND_MODULES = {("yard-plan", "fly"): "planner.cli_fly", ("yard-scan", "run"): "scanner.cli_run"}
+_RUNNER = ("import argparse, importlib, logging, sys\n"
+           "m = importlib.import_module(sys.argv[1])\n"
+           "p = argparse.ArgumentParser(prog=sys.argv[2])\n"
+           "m.add_parser(p.add_subparsers(dest='command', required=True))\n"
+           "a = p.parse_args(sys.argv[3:])\n"
+           "logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s %(levelname)s %(message)s')\n"
+           "sys.exit(a.run(a))\n")
+
+
+def registered(tool: str, sub: str) -> bool:
+    """Whether `tool`'s own parser knows the subcommand `sub`."""
+    import argparse
+    import importlib
+
+    try:
+        parser = importlib.import_module(_CLI_MODULES[tool]).build_parser()
+    except (ImportError, AttributeError):
+        return False
+    return any(isinstance(a, argparse._SubParsersAction) and sub in a.choices for a in parser._actions)
+
+
+def subcommand(tool: str, sub: str, *args: str) -> list[str]:
+    """argv for ``tool sub args…``, through the module's own parser if the tool does not wire it yet."""
+    if (tool, sub) not in _SUBCOMMAND_MODULES or registered(tool, sub):
+        return command(tool, sub, *args)
+    return [sys.executable, "-c", _RUNNER, _SUBCOMMAND_MODULES[(tool, sub)], tool, sub, *args]
+
+
+class Process:
+    """A child process with its output in a log file; stopped with SIGTERM, then SIGKILL."""
+
+    def __init__(self, name: str, argv: list[str], log_dir: Path) -> None:
+        self.name = name
+        self.argv = argv
+        self.log_path = log_dir / f"{name}.log"
+        self.proc: asyncio.subprocess.Process | None = None
+        self._log_file: Any = None
+
+    async def start(self) -> Process:
+        self._log_file = open(self.log_path, "wb")  # noqa: SIM115 — closed in stop()
+        self._log_file.write((" ".join(self.argv) + "\n").encode())
+        self._log_file.flush()
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = await asyncio.create_subprocess_exec(
+            *self.argv, stdin=asyncio.subprocess.DEVNULL, stdout=self._log_file, stderr=self._log_file, env=env)
+        log.debug("started %s (pid %d)", self.name, self.proc.pid)
+        return self
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.returncode is None
+
+    async def wait(self, timeout_s: float) -> int:
+        assert self.proc is not None
+        async with asyncio.timeout(timeout_s):
+            return await self.proc.wait()
+
+    async def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
+        """SIGTERM, wait up to `timeout_s`, then SIGKILL. Returns the exit code."""
+        if self.proc is None:
+            return None
+        try:
+            if self.proc.returncode is None:
+                self.proc.send_signal(signal.SIGTERM)
+                try:
+                    async with asyncio.timeout(timeout_s):
+                        await self.proc.wait()
+                except TimeoutError:
+                    log.warning("%s did not stop within %.0f s: killing it", self.name, timeout_s)
+                    self.proc.kill()
+                    await self.proc.wait()
+            return self.proc.returncode
+        finally:
+            if self._log_file is not None:
+                self._log_file.close()
+                self._log_file = None
+
+    def tail(self, lines: int = 5) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return "\n".join(text[-lines:])
+
+
+async def run_step(name: str, argv: list[str], log_dir: Path, timeout_s: float) -> str:
+    """Run one command to completion; its log, or DemoError naming the step."""
+    p = await Process(name, argv, log_dir).start()
+    try:
+        code = await p.wait(timeout_s)
+    except TimeoutError:
+        await p.stop(5.0)
+        raise DemoError(f"step '{name}' did not finish within {timeout_s:.0f} s (log: {p.log_path})") from None
+    await p.stop()
+    if code != 0:
+        raise DemoError(f"step '{name}' failed with exit code {code}: {p.tail(3)} (log: {p.log_path})")
+    return p.log_path.read_text(encoding="utf-8", errors="replace")
+
+
+async def wait_for_http(port: int, timeout_s: float) -> None:
+    """Until something accepts TCP connections on 127.0.0.1:`port`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            async with asyncio.timeout(1.0):
+                _, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.close()
+            with contextlib.suppress(OSError):
+                await writer.wait_closed()
+            return
+        except (OSError, TimeoutError):
+            if time.monotonic() > deadline:
+                raise DemoError(f"the camera stream did not come up on 127.0.0.1:{port} "
+                                f"within {timeout_s:.0f} s") from None
+            await asyncio.sleep(0.2)
+
+
+def load_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DemoError(f"cannot read the {what} {path}: {exc}") from None
+
+
+def plan_camera(plan: dict[str, Any]) -> tuple[float, float, int, int]:
+    """(speed_m_s, along-track footprint at the tags' plane in m, image_w_px, image_h_px) from plan.json.
+
+    The footprint is the image height on the ground (the camera's long side lies across
+    track), shrunk to the plane of the stack tops, which is nearer the lens than the ground.
+    """
+    try:
+        cam = plan["camera"]
+        w, h = (int(v) for v in cam["image_px"])
+        speed = float(plan["speed_m_s"])
+        altitude_m = float(plan["altitude_m"])
+        tag_height_m = float((plan.get("tag") or {}).get("height_m") or 0.0)
+        along_m = float(cam["footprint_h_m"] if cam.get("long_side", "across-track") == "across-track"
+                        else cam["footprint_w_m"])
+        return speed, along_m * (altitude_m - tag_height_m) / altitude_m, w, h
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DemoError(f"plan.json lacks the camera block the demo needs ({exc})") from None
+
+
+def dock_of(plan: dict[str, Any]) -> tuple[float, float]:
+    try:
+        return float(plan["dock"]["lat"]), float(plan["dock"]["lon"])
+    except (KeyError, TypeError, ValueError):
+        raise DemoError("plan.json has no dock lat/lon") from None
+
+
+async def follow_flight(flight_log: Path, fly: Process, total_waypoints: int, show: bool) -> None:
+    """A progress bar over the flown waypoints, fed from flight-log.jsonl, until `fly` exits."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total_waypoints or None, unit="wp", desc="flight", disable=not show, file=sys.stderr)
+    offset, pending = 0, b""
+    try:
+        while fly.running:
+            try:
+                with flight_log.open("rb") as f:
+                    f.seek(offset)
+                    chunk = f.read()
+            except FileNotFoundError:
+                chunk = b""
+            offset += len(chunk)
+            lines = (pending + chunk).split(b"\n")
+            pending = lines.pop()
+            for line in lines:
+                with contextlib.suppress(ValueError):
+                    ev = json.loads(line)
+                    kind = ev.get("event")
+                    if kind == "item_reached" and ev.get("waypoint") is not None:
+                        bar.update(1)
+                    if kind in ("sortie_start", "rtl", "landing", "charge"):
+                        bar.set_postfix_str(f"{kind} sortie {ev.get('sortie', '')}".strip())
+            await asyncio.sleep(0.5)
+    finally:
+        bar.close()
+
+
+async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoResult:
+    """Run every step; returns the eval table. Raises DemoError naming the failing step."""
+    started = time.monotonic()
+    out = config.out
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    for stale in ("twin.json", "flight-log.jsonl", "flight-state.json"):
+        (out / stale).unlink(missing_ok=True)
+    if not config.yard.is_file():
+        raise DemoError(f"yard {config.yard} not found")
+    environment = "indoor" if config.condition == "indoor" else "outdoor"
+    scenario = out / "scenario.json"
+    scenario_args = ["scenario", str(config.yard), "--environment", environment, "--seed", str(config.seed),
+                     "-o", str(scenario)]
+    if config.products is not None:
+        scenario_args += ["--products", str(config.products)]
+    log.info("1/6 scenario: %s", " ".join(scenario_args[1:]))
+    print((await run_step("scenario", command("yard-sitl", *scenario_args), logs, 120)).splitlines()[-1])
+
+    plan_args = ["plan", str(config.yard), "-o", str(out), *config.extra_plan_args]
+    if config.battery_wh is not None:
+        plan_args += ["--battery-wh", str(config.battery_wh)]
+    log.info("2/6 plan")
+    plan_log = await run_step("plan", command("yard-plan", *plan_args), logs, 300)
+    print("\n".join(plan_log.splitlines()[1:]))
+    plan = load_json(out / "plan.json", "plan")
+    speed_m_s, footprint_h_m, w_px, h_px = plan_camera(plan)
+    factor = config.speed_factor or choose_speed_factor(speed_m_s, footprint_h_m, config.max_fps)
+    fps = required_fps(factor, speed_m_s, footprint_h_m)
+    lat, lon = dock_of(plan)
+    ports = Ports.free()
+    print(f"speed factor {factor:g}: camera at {fps:.1f} fps keeps the ground under "
+          f"{speed_m_s * factor / fps:.2f} m/frame (footprint {footprint_h_m:.2f} m along track)")
+
+    vehicle_args = ["vehicle", "--home", f"{lat:.8f},{lon:.8f}", "--speed-factor", f"{factor:g}",
+                    "--seed", str(config.seed),
+                    "--out", f"udpout://127.0.0.1:{ports.api_udp}",
+                    "--out", f"udpout://127.0.0.1:{ports.scanner_udp}",
+                    "--out", f"udpout://127.0.0.1:{ports.camera_udp}"]
+    if config.battery_wh is not None:
+        vehicle_args += ["--battery-wh", str(config.battery_wh)]
+    stream_args = ["stream", str(scenario), "--size", f"{w_px}x{h_px}", "--condition", config.condition,
+                   "--condition-seed", str(config.seed), "--mavlink", f"udpin:127.0.0.1:{ports.camera_udp}",
+                   "--port", str(ports.stream_tcp), "--fps", f"{fps:.2f}"]
+    children: list[Process] = []
+    scan_summary: dict[str, Any] = {}
+    try:
+        log.info("3/6 vehicle, 4/6 camera stream")
+        vehicle = await Process("vehicle", command("yard-sitl", *vehicle_args), logs).start()
+        children.append(vehicle)
+        stream = await Process("stream", command("yard-sitl", *stream_args), logs).start()
+        children.append(stream)
+        await wait_for_http(ports.stream_tcp, 60)
+        scan_args = ["--source", f"http://127.0.0.1:{ports.stream_tcp}/stream.mjpg",
+                     "--mavlink", f"udpin://127.0.0.1:{ports.scanner_udp}",
+                     "--out", str(out / "twin.json"), "--flight-log", str(out / "flight-log.jsonl"),
+                     "--fresh", "--no-progress"]
+        log.info("5/6 scanner daemon")
+        scanner = await Process("scanner", subcommand("yard-scan", "run", *scan_args), logs).start()
+        children.append(scanner)
+        log.info("6/6 flight")
+        fly = await Process("fly", subcommand("yard-plan", "fly", str(out), "--connect",
+                                              f"udpin://127.0.0.1:{ports.api_udp}"), logs).start()
+        children.append(fly)
+        total_wp = sum(len(s.get("waypoints", [])) for s in plan.get("sorties", []))
+        follow = asyncio.create_task(follow_flight(out / "flight-log.jsonl", fly, total_wp, show_progress))
+        try:
+            code = await fly.wait(config.timeout_s)
+        except TimeoutError:
+            raise DemoError(f"the flight did not finish within {config.timeout_s:.0f} s "
+                            f"(log: {fly.log_path})") from None
+        finally:
+            await follow
+        if code != 0:
+            raise DemoError(f"step 'fly' failed with exit code {code}: {fly.tail(3)} (log: {fly.log_path})")
+        for p in (scanner, stream, vehicle):
+            if not p.running:
+                raise DemoError(f"the {p.name} process died during the flight: {p.tail(3)} (log: {p.log_path})")
+        code = await scanner.stop(60.0)
+        if code != 0:
+            raise DemoError(f"the scanner daemon exited with {code} on SIGTERM: {scanner.tail(3)}")
+        last = scanner.tail(1)
+        with contextlib.suppress(ValueError):
+            scan_summary = json.loads(last)
+    finally:
+        for p in reversed(children):
+            await p.stop()
+    eval_stem = out / "eval"
+    log.info("eval")
+    await run_step("eval", command("yard-sitl", "eval", str(out / "twin.json"), str(scenario),
+                                   "-o", str(eval_stem)), logs, 120)
+    table = (eval_stem.with_suffix(".md")).read_text(encoding="utf-8")
+    metrics = load_json(eval_stem.with_suffix(".json"), "evaluation")
+    return DemoResult(out=out, wall_s=time.monotonic() - started, speed_factor=factor, fps=fps,
+                      table_md=table, metrics=metrics, scanner_summary=scan_summary)

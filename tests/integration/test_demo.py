@@ -1,0 +1,65 @@
+"""`yard-sitl demo` end to end on a tiny yard: five products, two sorties with a recharge between,
+every component a separate process on loopback (vehicle, camera stream, plan, fly, scan, eval)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from planner.flight_log import read_flight_log
+from scanner.twin_io import read_twin
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def tiny_yard(path: Path) -> Path:
+    """A 26 m × 18 m yard with a dock in its south-west corner."""
+    lat0, lon0 = 51.4295, 6.7590
+    dlat = 18.0 / 111_320.0
+    dlon = 26.0 / (111_320.0 * math.cos(math.radians(lat0)))
+    ring = [[lon0, lat0], [lon0 + dlon, lat0], [lon0 + dlon, lat0 + dlat], [lon0, lat0 + dlat], [lon0, lat0]]
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"role": "yard", "name": "tiny test yard"},
+         "geometry": {"type": "Polygon", "coordinates": [ring]}},
+        {"type": "Feature", "properties": {"role": "dock"},
+         "geometry": {"type": "Point", "coordinates": [lon0 + 0.05 * dlon, lat0 + 0.05 * dlat]}},
+    ]}))
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_demo_flies_two_sorties_and_scans_every_product(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    yard = tiny_yard(tmp_path / "tiny.geojson")
+    proc = subprocess.run(
+        [sys.executable, "-m", "sitl.cli", "demo", "--yard", str(yard), "--products", "5", "--battery-wh", "1.4",
+         "--out", str(out), "--no-progress", "--timeout-s", "300"],
+        cwd=REPO, capture_output=True, text=True, timeout=380)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "| Products | Detected |" in proc.stdout and "demo finished" in proc.stdout
+
+    events = read_flight_log(out / "flight-log.jsonl")
+    starts = [e for e in events if e["event"] == "sortie_start"]
+    assert len(starts) >= 2 and any(e["event"] == "charge" for e in events)
+
+    twin = read_twin(out / "twin.json")
+    truth = {p["id"] for p in json.loads((out / "scenario.json").read_text())["products"]}
+    found = {p["id"] for p in twin["products"]}
+    assert found == truth
+    for p in twin["products"]:  # every observation is keyed to the flight
+        assert p["waypoints"] and all(w["sortie"] in range(1, len(starts) + 1) for w in p["waypoints"])
+        assert any(w["waypoint"] is not None for w in p["waypoints"])
+    assert twin["daemon"]["waypoint_basis"] == "route_index"
+    assert twin["daemon"]["counters"]["frames_skipped_ground"] > 0
+
+    metrics = json.loads((out / "eval.json").read_text())
+    assert metrics["detected"] == 5
+    assert metrics["relation_accuracy_pct"] >= 90.0
+    for name in ("plan.json", "preview.png", "eval.md", "logs/vehicle.log", "logs/scanner.log", "logs/fly.log"):
+        assert (out / name).exists(), name

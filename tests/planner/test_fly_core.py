@@ -1,0 +1,178 @@
+"""The executor's pure core: de-duplication, item mapping, comparison, MIS_DIST_1WP, energy."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from planner.energy import EnergyModel, horizontal_energy_wh, vertical_energy_wh
+from planner.errors import VehicleError
+from planner.fly import (
+    MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, TrackEnergy, coverage_done, fit_first_waypoint,
+    fresh_reached, last_full_swath, map_items_to_waypoints, mission_fingerprint, mission_mismatch,
+    observed_scale, remainder_route, return_energy_wh, scaled_model, track_energy,
+)
+from planner.mission import sortie_mission_items, waypoint_for_seq
+from planner.model import Route
+from planner.sorties import route_of, split_route
+from tests.planner.fly_fixtures import small_plan
+
+
+def _items(plan, k=0):
+    s = plan.sorties[k]
+    return sortie_mission_items(s, plan.yard.frame, plan.yard.dock_xy, plan.speed_m_s,
+                                plan.altitude_m)
+
+
+@pytest.mark.parametrize("last, seqs, expected", [
+    (-1, [], []),
+    (-1, [0, 0, 0, 1, 1, 2], [0, 1, 2]),
+    (3, [3, 3, 3], []),  # PX4's once-a-second repeat of the last item
+    (3, [2, 5, 4, 5, 6], [5, 6]),  # a gap (link loss) jumps; stale seqs are dropped
+])
+def test_fresh_reached_drops_repeats_and_stale(last, seqs, expected):
+    assert fresh_reached(last, seqs) == expected
+
+
+def test_items_map_to_sortie_waypoints_in_order():
+    plan = small_plan()
+    items = _items(plan)
+    mapping = map_items_to_waypoints(items, plan.sorties[0], plan.yard.frame)
+    n = len(plan.sorties[0].waypoints)
+    assert mapping == [waypoint_for_seq(s, n) for s in range(len(items))]
+
+
+def test_mission_mismatch():
+    plan = small_plan()
+    items = _items(plan)
+    assert mission_mismatch(items, list(items)) is None
+    # PX4 may hand back the _INT variant of a frame, and float32-rounded floats.
+    echoed = [dataclasses.replace(i, frame=6 if i.frame == 3 else i.frame,
+                                  z=float(f"{i.z:.6g}")) for i in items]
+    assert mission_mismatch(items, echoed) is None
+    moved = list(items)
+    moved[4] = dataclasses.replace(moved[4], x=moved[4].x + 10)
+    assert "item 4" in mission_mismatch(items, moved)
+    assert "items sent" in mission_mismatch(items, items[:-1])
+    assert mission_fingerprint(items) == mission_fingerprint(echoed)
+    assert mission_fingerprint(items) != mission_fingerprint(moved)
+
+
+def _distance_m(frame, a, b):
+    ax, ay = frame.to_local(a.y / 1e7, a.x / 1e7)
+    bx, by = frame.to_local(b.y / 1e7, b.x / 1e7)
+    return math.hypot(float(ax) - float(bx), float(ay) - float(by))
+
+
+def test_fit_first_waypoint_inserts_transits_within_mis_dist_1wp():
+    plan = small_plan()
+    frame = plan.yard.frame
+    items = _items(plan)
+    dock = plan.yard.dock_xy
+    vehicle_xy = (dock[0] - 100.0, dock[1] - 30.0)
+    fitted, inserted = fit_first_waypoint(items, vehicle_xy, frame, 40.0)
+    assert inserted == math.ceil(math.hypot(100, 30) / 32.0) - 1
+    assert [i.seq for i in fitted] == list(range(len(items) + inserted))
+    takeoff = fitted[0]
+    assert takeoff.command == MAV_CMD_NAV_TAKEOFF
+    tx, ty = frame.to_local(takeoff.y / 1e7, takeoff.x / 1e7)
+    assert math.hypot(float(tx) - vehicle_xy[0], float(ty) - vehicle_xy[1]) < 0.05
+    wps = [i for i in fitted if i.command == MAV_CMD_NAV_WAYPOINT]
+    assert _distance_m(frame, takeoff, wps[0]) <= 40.0
+    for a, b in zip(wps[: inserted + 1], wps[1: inserted + 1]):
+        assert _distance_m(frame, a, b) <= 40.0
+    # The inserted items map to no plan waypoint; the plan's own still map in order.
+    mapping = map_items_to_waypoints(fitted, plan.sorties[0], frame)
+    assert mapping[2: 2 + inserted] == [None] * inserted
+    assert [j for j in mapping if j is not None] == list(range(len(plan.sorties[0].waypoints)))
+
+
+def test_fit_first_waypoint_leaves_near_missions_alone_and_refuses_far_vehicles():
+    plan = small_plan()
+    items = _items(plan)
+    assert fit_first_waypoint(items, plan.yard.dock_xy, plan.yard.frame, 900.0) == (items, 0)
+    assert fit_first_waypoint(items, (5000.0, 0.0), plan.yard.frame, None) == (items, 0)
+    with pytest.raises(VehicleError, match="MIS_DIST_1WP"):
+        fit_first_waypoint(items, (5000.0, 0.0), plan.yard.frame, 900.0)
+
+
+def test_remainder_mid_swath_backs_off_by_the_overlap():
+    plan = small_plan()
+    route = plan.route
+    sortie = plan.sorties[1]
+    # Waypoints 1 and 2 are the two ends of one swath; the vehicle stopped halfway.
+    a, b = sortie.waypoints[1], sortie.waypoints[2]
+    assert a.swath == b.swath is not None
+    stop = ((a.x_m + b.x_m) / 2, (a.y_m + b.y_m) / 2)
+    rest = remainder_route(route, sortie, 1, stop, plan.overlap_m)
+    first = rest.waypoints[0]
+    assert first.swath == a.swath and first.route_index is None
+    half = math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) / 2
+    assert math.hypot(first.x_m - a.x_m, first.y_m - a.y_m) == pytest.approx(half - plan.overlap_m)
+    assert rest.waypoints[1].route_index == b.route_index
+    assert rest.waypoints[-1] == route.waypoints[-1]
+    # The remainder splits into sorties with the planner's own rules, heavier model included.
+    sorties = split_route(rest, plan.yard.dock_xy, plan.flyable_area,
+                          scaled_model(plan.energy, 1.5), plan.battery.capacity_wh,
+                          plan.battery.reserve, plan.speed_m_s, plan.altitude_m, plan.overlap_m)
+    assert sorties and all(s.energy_wh <= plan.battery.usable_wh + 1e-9 for s in sorties)
+    assert route_of(sorties).waypoints[0].xy == pytest.approx(first.xy)
+
+
+def test_remainder_before_the_swath_starts_at_its_beginning():
+    plan = small_plan()
+    sortie = plan.sorties[1]
+    # Stopped on the dock leg: nothing of the sweep was flown, the whole rest is left.
+    rest = remainder_route(plan.route, sortie, 0, sortie.waypoints[0].xy, plan.overlap_m)
+    r = sortie.waypoints[1].route_index
+    assert rest.waypoints[0].route_index == r
+    assert len(rest) == len(plan.route) - r
+
+
+def test_remainder_after_the_last_sweep_point_is_empty():
+    plan = small_plan()
+    sortie = plan.sorties[0]
+    last_sweep = max(j for j, w in enumerate(sortie.waypoints) if w.route_index is not None)
+    assert remainder_route(plan.route, sortie, last_sweep, None, plan.overlap_m) is None
+    assert coverage_done(sortie, last_sweep)
+    assert not coverage_done(sortie, last_sweep - 1)
+
+
+def test_last_full_swath():
+    plan = small_plan()
+    s = plan.sorties[1]
+    assert last_full_swath(s, 1) is None
+    assert last_full_swath(s, 2) == s.waypoints[2].swath
+
+
+def test_track_energy_matches_the_model_in_level_flight():
+    model = EnergyModel()
+    acc = TrackEnergy()
+    for k in range(101):  # 100 s at 5 m/s
+        acc = track_energy(acc, model, float(k), (5.0 * k, 0.0), 10.0, True)
+    assert acc.length_m == pytest.approx(500.0)
+    assert acc.modelled_wh == pytest.approx(horizontal_energy_wh(model, 500.0, 5.0))
+    grounded = track_energy(acc, model, 200.0, (0.0, 0.0), 0.0, False)
+    assert grounded.modelled_wh == acc.modelled_wh
+
+
+def test_observed_scale():
+    assert observed_scale(None, 5.0, 1.2) == 1.2
+    assert observed_scale(0.1, 0.05, 1.2) == 1.2  # too little flown to tell
+    assert observed_scale(3.0, 2.0, 1.0) == pytest.approx(1.5)
+    assert observed_scale(100.0, 2.0, 1.0) == 5.0
+
+
+def test_return_energy_follows_px4_rtl():
+    model = EnergyModel()
+    low = return_energy_wh(model, 100.0, 7.0, 30.0, 5.0)
+    assert low == pytest.approx(vertical_energy_wh(model, 23.0)
+                                + horizontal_energy_wh(model, 100.0, 5.0)
+                                + vertical_energy_wh(model, -30.0))
+    high = return_energy_wh(model, 100.0, 40.0, 30.0, 5.0)
+    assert high == pytest.approx(horizontal_energy_wh(model, 100.0, 5.0)
+                                 + vertical_energy_wh(model, -40.0))
+    assert return_energy_wh(scaled_model(model, 1.5), 100.0, 7.0, 30.0, 5.0) == \
+        pytest.approx(1.5 * low)

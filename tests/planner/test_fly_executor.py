@@ -1,0 +1,156 @@
+"""The executor against a fake vehicle behind the `Vehicle` Protocol: upload checks, dry run,
+arming failures and the resume of a sortie that never took off."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import pytest
+
+from planner import flight_state as fs
+from planner.errors import UploadRejected, VehicleError
+from planner.flight_log import FlightLog, read_flight_log
+from planner.fly import Flight, FlyOptions, NullProgress, StopControl
+from planner.mission import MissionItem
+from planner.vehicle import TrackSample, VehicleStatus
+from tests.planner.fly_fixtures import small_plan
+
+
+class FakeVehicle:
+    """A vehicle on the ground at the dock, ready and charged; it records what it is asked."""
+
+    def __init__(self, plan, corrupt_readback: bool = False, refuse_arm: bool = False) -> None:
+        lon, lat = plan.yard.dock_lonlat
+        self._status = VehicleStatus(
+            connected=True, landed_state="on_ground", flight_mode="hold", lat_deg=lat,
+            lon_deg=lon, relative_alt_m=0.0, home_lat_deg=lat, home_lon_deg=lon, home_ok=True,
+            global_position_ok=True, armable=True, battery_remaining=1.0,
+            battery_consumed_wh=0.0, vehicle_time_s=100.0)
+        self.mission: list[MissionItem] = []
+        self.uploads = 0
+        self.arm_calls = 0
+        self.corrupt_readback = corrupt_readback
+        self.refuse_arm = refuse_arm
+
+    def status(self) -> VehicleStatus:
+        # The vehicle clock runs on, so the warm-up margin passes.
+        self._status = dataclasses.replace(self._status,
+                                           vehicle_time_s=self._status.vehicle_time_s + 1.0)
+        return dataclasses.replace(self._status, received_monotonic_s=time.monotonic())
+
+    def take_reached(self) -> list[int]:
+        return []
+
+    def take_track(self) -> list[TrackSample]:
+        return []
+
+    async def wait_update(self, timeout_s: float) -> None:
+        pass
+
+    async def upload_mission(self, items) -> None:
+        self.uploads += 1
+        self.mission = list(items)
+
+    async def download_mission(self) -> list[MissionItem]:
+        if self.corrupt_readback and self.mission:
+            bad = dataclasses.replace(self.mission[3], x=self.mission[3].x + 100)
+            return self.mission[:3] + [bad] + self.mission[4:]
+        return list(self.mission)
+
+    async def import_qgc_plan(self, path: str) -> list[MissionItem]:
+        raise AssertionError("no sortie-NN.plan files in these tests")
+
+    async def get_param_float(self, name: str) -> float | None:
+        return {"MIS_DIST_1WP": 900.0, "RTL_RETURN_ALT": 30.0}.get(name)
+
+    async def arm(self) -> None:
+        self.arm_calls += 1
+        if self.refuse_arm:
+            raise VehicleError("arm refused: COMMAND_DENIED")
+
+    async def start_mission(self) -> None:
+        raise AssertionError("not expected to start")
+
+    async def hold(self) -> None:
+        pass
+
+    async def return_to_launch(self) -> None:
+        pass
+
+
+def _flight(tmp_path, vehicle, **options) -> Flight:
+    plan = small_plan()
+    flog = FlightLog(tmp_path / "flight-log.jsonl")
+    return Flight(plan, "plan-id", vehicle, tmp_path / "flight-state.json", flog,
+                  FlyOptions(tick_s=0.001, arm_retry_s=0.01, **options), StopControl(), NullProgress())
+
+
+async def test_a_mission_read_back_differently_is_rejected_before_arming(tmp_path):
+    vehicle = FakeVehicle(small_plan(), corrupt_readback=True)
+    with pytest.raises(UploadRejected, match="item 3: position differs"):
+        await _flight(tmp_path, vehicle).run()
+    assert vehicle.arm_calls == 0
+    state = fs.load_state(tmp_path / "flight-state.json")
+    assert state.active is None and len(state.pending) == 3
+
+
+async def test_dry_run_checks_every_sortie_and_never_arms(tmp_path):
+    vehicle = FakeVehicle(small_plan())
+    summary = await _flight(tmp_path, vehicle, dry_run=True).run()
+    assert summary.dry_run and vehicle.uploads == 3 and vehicle.arm_calls == 0
+    assert not (tmp_path / "flight-state.json").exists()
+
+
+async def test_dry_run_from_a_later_sortie(tmp_path):
+    vehicle = FakeVehicle(small_plan())
+    await _flight(tmp_path, vehicle, dry_run=True).run(from_sortie=3)
+    assert vehicle.uploads == 1
+    assert vehicle.mission[3].x == _first_waypoint_x(small_plan(), 2)
+
+
+def _first_waypoint_x(plan, k: int) -> int:
+    from planner.mission import sortie_mission_items
+
+    s = plan.sorties[k]
+    items = sortie_mission_items(s, plan.yard.frame, plan.yard.dock_xy, plan.speed_m_s,
+                                 plan.altitude_m)
+    return items[3].x
+
+
+async def test_arming_refused_keeps_the_sortie_and_a_restart_flies_it_again(tmp_path):
+    vehicle = FakeVehicle(small_plan(), refuse_arm=True)
+    with pytest.raises(VehicleError, match="arm refused"):
+        await _flight(tmp_path, vehicle).run()
+    assert vehicle.arm_calls == 3  # retried
+    state = fs.load_state(tmp_path / "flight-state.json")
+    assert state.active is None and [s.number for s in state.pending] == [1, 2, 3]
+    # Restarted: sortie 1 is uploaded again (arming is still refused here).
+    vehicle2 = FakeVehicle(small_plan(), refuse_arm=True)
+    with pytest.raises(VehicleError):
+        await _flight(tmp_path, vehicle2).run()
+    assert vehicle2.uploads == 1
+    assert [e["sortie"] for e in read_flight_log(tmp_path / "flight-log.jsonl")
+            if e["event"] == "sortie_start"] == [1, 1]
+
+
+async def test_a_state_file_from_another_plan_is_refused(tmp_path):
+    plan = small_plan()
+    fs.save_state(tmp_path / "flight-state.json",
+                  fs.initial_state("other-plan", plan.route, plan.sorties))
+    with pytest.raises(fs.FlightStateError, match="another plan"):
+        await _flight(tmp_path, FakeVehicle(plan)).run()
+
+
+async def test_a_sortie_killed_before_take_off_is_flown_from_its_start(tmp_path):
+    plan = small_plan()
+    started = fs.start_sortie(fs.initial_state("plan-id", plan.route, plan.sorties), "fp",
+                              0.0, 1.0)
+    fs.save_state(tmp_path / "flight-state.json", started)
+    vehicle = FakeVehicle(plan, refuse_arm=True)  # landed, disarmed: it never took off
+    with pytest.raises(VehicleError):
+        await _flight(tmp_path, vehicle).run()
+    assert vehicle.uploads == 1
+    starts = [e for e in read_flight_log(tmp_path / "flight-log.jsonl")
+              if e["event"] == "sortie_start"]
+    assert [e["sortie"] for e in starts] == [1]

@@ -1,0 +1,126 @@
+"""Detection on composed frames: every tag found, centres within 2 px, rings where drawn."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from scanner.decode import DecodeConfig, PyzbarDecoder, find_tags
+from scanner.errors import BadImage, DecoderUnavailable
+from scanner.model import RawCode
+from scanner.pipeline import Pipeline, PipelineConfig, to_gray
+
+from .synth import TagSpec, apply_lighting, background, draw_tag, grid_scene
+
+THOROUGH = Pipeline(PipelineConfig(tag_size_m=0.2, decode=DecodeConfig(thorough=True)))
+
+
+def _check(result, drawn, tol_px: float = 2.0) -> None:
+    by_id = {d.id: d for d in result.detections}
+    assert sorted(by_id) == sorted(t.payload for t in drawn)
+    for t in drawn:
+        d = by_id[t.payload]
+        assert math.dist(d.tag.center_px, t.center_px) <= tol_px, (t.payload, d.tag.center_px, t.center_px)
+        assert math.dist(d.position_px, t.center_px) <= tol_px
+        if t.ring_radius_px is None:
+            assert d.ring is None, t.payload
+        else:
+            assert d.ring is not None, t.payload
+            assert d.position_px == d.ring.center_px
+            assert abs(d.ring.radius_px - t.ring_radius_px) < 0.15 * t.side_px
+
+
+@pytest.mark.parametrize("module_px,angle_step", [(3.0, 37.0), (4.0, 61.0), (6.0, 23.0), (9.0, 90.0)])
+def test_scales_and_rotations(module_px: float, angle_step: float) -> None:
+    img = background(1920, 1080, seed=int(module_px))
+    drawn = []
+    for i in range(6):
+        cx = 220 + i * 290.0 + 0.37 * i
+        cy = 300 + (i % 2) * 420.0 + 0.61
+        drawn.append(draw_tag(img, TagSpec(f"P-{i}", (cx, cy), module_px, angle_step * i, ring=i % 2 == 0)))
+    _check(THOROUGH.process_frame(img), drawn)
+
+
+@pytest.mark.parametrize("gain,offset,gradient", [(0.35, 0, 0), (0.6, 90, 0), (1.0, 0, 120), (0.25, 10, 40)])
+def test_lighting(gain: float, offset: float, gradient: float) -> None:
+    img, drawn = grid_scene(1920, 1080, 8, 5.0, seed=3)
+    _check(THOROUGH.process_frame(apply_lighting(img, gain, offset, gradient)), drawn)
+
+
+def test_4k_fast_path_twenty_tags(pipeline: Pipeline) -> None:
+    img, drawn = grid_scene(3840, 2160, 20, 5.0, seed=1)
+    pipeline.module_px_hint = None
+    r = pipeline.process_frame(img)
+    _check(r, drawn)
+    assert r.decode_passes[0] == "downscale2"
+
+
+def test_colour_frame_same_as_grey() -> None:
+    img, drawn = grid_scene(1280, 720, 4, 5.0, seed=5)
+    bgr = np.dstack([img, img, img])
+    _check(THOROUGH.process_frame(bgr), drawn)
+
+
+def test_frame_without_tags() -> None:
+    r = THOROUGH.process_frame(background(640, 480))
+    assert r.detections == () and r.relations == ()
+
+
+def test_odd_payloads_rejected_others_kept() -> None:
+    img = background(1280, 720, seed=9)
+    good = draw_tag(img, TagSpec("SB-000001", (300.0, 360.0), 5.0, 10.0))
+    draw_tag(img, TagSpec("<img src=x onerror=alert(1)>", (700.0, 360.0), 4.0, 0.0))
+    draw_tag(img, TagSpec("../../../etc/passwd", (1050.0, 360.0), 5.0, 0.0))
+    r = THOROUGH.process_frame(img)
+    assert [d.id for d in r.detections] == [good.payload]
+    assert len(r.rejected) == 2
+    for rej in r.rejected:
+        assert "<" not in rej.text and "/" not in rej.text
+
+
+def test_duplicate_ids_in_one_frame_are_rejected() -> None:
+    img = background(1280, 720, seed=2)
+    draw_tag(img, TagSpec("SB-7", (300.0, 360.0), 5.0))
+    draw_tag(img, TagSpec("SB-7", (900.0, 360.0), 5.0))
+    draw_tag(img, TagSpec("SB-8", (600.0, 200.0), 5.0))
+    r = THOROUGH.process_frame(img)
+    assert [d.id for d in r.detections] == ["SB-8"]
+    assert [x.reason for x in r.rejected] == ["duplicate id in one frame"]
+
+
+@pytest.mark.parametrize("bad", [np.zeros((0, 0), np.uint8), np.zeros((10, 10), np.float32),
+                                 np.zeros((10, 10, 2), np.uint8), "not an image", None])
+def test_bad_frames(bad: object) -> None:
+    with pytest.raises(BadImage):
+        to_gray(bad)
+
+
+class _BinaryOnlyDecoder:
+    """A fake that locates symbols anywhere but decodes only binarised (0/255) images."""
+
+    name = "fake"
+
+    def decode(self, gray: np.ndarray) -> list[RawCode]:
+        h, w = gray.shape[:2]
+        corners = ((w * 0.4, h * 0.4), (w * 0.6, h * 0.4), (w * 0.6, h * 0.6), (w * 0.4, h * 0.6))
+        binary = bool(np.isin(gray, (0, 255)).all())
+        return [RawCode("SB-1" if binary else "", corners, binary)]
+
+
+def test_fallback_preprocessing_only_where_located() -> None:
+    gray = background(800, 600, seed=1)
+    codes, passes = find_tags(gray, _BinaryOnlyDecoder(), DecodeConfig(downscale=1))
+    assert passes == ["full", "fallback"]
+    assert [(c.text, c.pass_name) for c in codes] == [("SB-1", "adaptive")]
+    codes, passes = find_tags(gray, _BinaryOnlyDecoder(), DecodeConfig(downscale=1, fallback=False))
+    assert codes == [] and passes == ["full"]
+
+
+def test_pyzbar_missing_gives_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pyzbar", None)
+    with pytest.raises(DecoderUnavailable, match="libzbar0"):
+        PyzbarDecoder()

@@ -1,0 +1,143 @@
+"""The uploader's durable outbox against a real HTTP server on 127.0.0.1 that fails at first."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import pytest
+
+from scanner.upload import (
+    TransportError,
+    UploadError,
+    Uploader,
+    read_token,
+    redact_url,
+)
+
+TOKEN = "s3cr3t-t0ken-never-logged"
+
+
+class Warehouse:
+    """The warehouse system: answers 503 to its first `fail_first` POSTs, then 201."""
+
+    def __init__(self, fail_first: int = 0, port: int = 0) -> None:
+        self.fail_first = fail_first
+        self.requests: list[tuple[str | None, dict]] = []
+        self.accepted: list[dict] = []
+        self.lock = threading.Lock()
+        owner = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args) -> None:
+                pass
+
+            def do_POST(self) -> None:
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                with owner.lock:
+                    owner.requests.append((self.headers.get("Authorization"), body))
+                    failing = len(owner.requests) <= owner.fail_first
+                    if not failing:
+                        owner.accepted.append(body)
+                self.send_response(503 if failing else 201)
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/api/twins"
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def __enter__(self) -> Warehouse:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+async def run_until(uploader: Uploader, condition, timeout_s: float = 10.0) -> None:
+    stop = asyncio.Event()
+    async with asyncio.timeout(timeout_s):
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(uploader.run(stop, flush_timeout_s=0.5))
+            while not condition():
+                await asyncio.sleep(0.02)
+            stop.set()
+
+
+async def test_outbox_survives_a_failing_server_and_drains_in_order(tmp_path: Path, caplog) -> None:
+    caplog.set_level(logging.DEBUG)
+    with Warehouse(fail_first=3) as server:
+        up = Uploader(server.url, tmp_path / "outbox", token=TOKEN,
+                      backoff_initial_s=0.05, backoff_max_s=0.2)
+        up.submit({"sortie": 1}, "sortie-1")
+        up.submit({"sortie": 2}, "sortie 2!")
+        assert len(up.outbox.pending()) == 2
+        await run_until(up, lambda: len(server.accepted) == 2)
+    assert [b["sortie"] for b in server.accepted] == [1, 2]
+    assert len(server.requests) == 5  # three refusals, then both accepted
+    assert all(auth == f"Bearer {TOKEN}" for auth, _ in server.requests)
+    assert up.outbox.pending() == [] and up.status.sent == 2 and up.status.failures == 3
+    assert TOKEN not in caplog.text and TOKEN not in repr(up)
+    assert sum("failed" in r.getMessage() for r in caplog.records) == 1  # once per outage
+
+
+async def test_a_restart_drains_what_an_unreachable_server_left(tmp_path: Path) -> None:
+    outbox = tmp_path / "outbox"
+    with Warehouse() as probe:
+        port = probe.httpd.server_address[1]
+    dead_url = f"http://127.0.0.1:{port}/api/twins"  # nothing listens there now
+    first = Uploader(dead_url, outbox, backoff_initial_s=0.05)
+    first.submit({"n": 1}, "sortie-1")
+    first.submit({"n": 2}, "exit")
+    assert not await first.flush(0.3)
+    assert first.status.last_status is None and len(first.outbox.pending()) == 2
+
+    with Warehouse(port=port) as server:
+        second = Uploader(server.url, outbox, backoff_initial_s=0.05)
+        assert second.status.pending == 2
+        await run_until(second, lambda: len(server.accepted) == 2)
+    assert [b["n"] for b in server.accepted] == [1, 2]
+    assert list(outbox.glob("*.json")) == []
+
+
+async def test_injected_transport_sees_headers_and_exceptions_keep_the_file(tmp_path: Path) -> None:
+    calls: list[dict] = []
+
+    class Flaky:
+        def post(self, url, body, headers, timeout_s):
+            calls.append(dict(headers))
+            if len(calls) == 1:
+                raise TransportError("connection reset")
+            return 200
+
+    up = Uploader("https://warehouse.invalid/twins", tmp_path / "ob", token=None, transport=Flaky())
+    up.submit({"x": 1}, "exit")
+    assert not await up.drain_once()
+    assert len(up.outbox.pending()) == 1
+    assert await up.drain_once()
+    assert "Authorization" not in calls[0] and calls[0]["Content-Type"] == "application/json"
+
+
+def test_token_sources(tmp_path: Path) -> None:
+    f = tmp_path / "token"
+    f.write_text("  from-file \nsecond line\n")
+    assert read_token(f, env={"YARDSCAN_TOKEN": "from-env"}) == "from-file"
+    assert read_token(None, env={"YARDSCAN_TOKEN": " from-env "}) == "from-env"
+    assert read_token(None, env={}) is None
+    (tmp_path / "empty").write_text("\n")
+    with pytest.raises(UploadError, match="empty"):
+        read_token(tmp_path / "empty")
+    with pytest.raises(UploadError, match="cannot read"):
+        read_token(tmp_path / "missing")
+
+
+def test_bad_url_and_redaction(tmp_path: Path) -> None:
+    with pytest.raises(UploadError, match="http"):
+        Uploader("ftp://x", tmp_path)
+    assert redact_url("https://user:pw@host:8443/a/b?key=v") == "https://host:8443/a/b"
