@@ -19,6 +19,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from planner.camera import DEFAULT_HFOV_DEG, CameraModel
 from planner.energy import EnergyModel
@@ -144,26 +145,34 @@ def summary(plan: Plan, outdir: Path | None = None) -> str:
 
 
 class _Progress:
-    """tqdm bars on stderr for the pipeline's stages; they only appear if a stage runs long."""
+    """One tqdm bar on stderr for the pipeline's current stage; it shows only if the stage runs long."""
+
+    LABELS = {"scan": "angle scan", "route": "routing best angles"}
 
     def __init__(self) -> None:
-        self._bars: dict[str, object] = {}
+        self._stage: str | None = None
+        self._bar: Any = None
 
-    def __enter__(self) -> "_Progress":
+    def __enter__(self) -> _Progress:
         return self
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         from tqdm import tqdm
 
-        bar = self._bars.get(stage)
-        if bar is None:
-            label = {"scan": "angle scan", "route": "routing best angles"}.get(stage, stage)
-            bar = self._bars[stage] = tqdm(total=total, desc=label, file=sys.stderr, delay=0.5, leave=False)
-        bar.update(done - bar.n)  # type: ignore[attr-defined]
+        if stage != self._stage:
+            self._close()
+            self._stage = stage
+            self._bar = tqdm(total=total, desc=self.LABELS.get(stage, stage), file=sys.stderr, delay=0.5,
+                             leave=False)
+        self._bar.update(done - self._bar.n)
+
+    def _close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
     def __exit__(self, *exc: object) -> None:
-        for bar in self._bars.values():
-            bar.close()  # type: ignore[attr-defined]
+        self._close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,19 +16,19 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
 from planner.errors import ParameterError
 from planner.flight_log import FLIGHT_LOG_NAME, FlightLog
-from planner.flight_state import STATE_NAME
-from planner.fly import (
-    Flight, FlightAborted, FlightStopped, FlightSummary, FlyOptions, Progress, StopControl,
-    plan_fingerprint,
-)
-from planner.plan_io import read_plan
-from planner.vehicle import connect_vehicle
+from planner.flight_state import STATE_NAME, FlightStateError, load_state
+
+if TYPE_CHECKING:
+    from planner.fly import FlightSummary, FlyOptions, Progress, StopControl
+
+# The executor and MAVSDK are imported when `fly` runs, so that `yard-plan plan` (which
+# registers this subcommand) never loads the MAVSDK native library.
 
 DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
 EXIT_ABORTED = 130
@@ -62,6 +62,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from planner.fly import FlightAborted, FlightStopped, FlyOptions, StopControl, plan_fingerprint
+    from planner.plan_io import read_plan
+
     if not 0.0 < args.charge_to <= 1.0:
         raise ParameterError(f"--charge-to must lie in (0, 1], got {args.charge_to}")
     if args.connect_timeout_s <= 0 or args.warmup_s < 0:
@@ -74,19 +77,18 @@ def run(args: argparse.Namespace) -> int:
     options = FlyOptions(charge_to=args.charge_to, warmup_margin_s=args.warmup_s,
                          dry_run=args.dry_run)
     state_path = args.state or outdir / STATE_NAME
+    plan_id = plan_fingerprint(plan_path)
+    saved = load_state(state_path)  # a bad state file fails here, before connecting
+    if saved is not None and saved.plan_id != plan_id:
+        raise FlightStateError(f"{state_path} belongs to another plan; remove it to start over")
     progress = TqdmProgress()
     control = StopControl()
     try:
-        summary = asyncio.run(_fly(args, plan, plan_fingerprint(plan_path), state_path, options,
-                                   control, progress))
-    except FlightStopped as exc:
-        progress.close()
+        summary = asyncio.run(_fly(args, plan, plan_id, state_path, options, control, progress))
+    except (FlightStopped, FlightAborted) as exc:
+        progress.close()  # before the message, so the bar does not overwrite it
         print(f"yard-plan fly: {exc}", file=sys.stderr)
-        return 0
-    except FlightAborted as exc:
-        progress.close()
-        print(f"yard-plan fly: {exc}", file=sys.stderr)
-        return EXIT_ABORTED
+        return 0 if isinstance(exc, FlightStopped) else EXIT_ABORTED
     finally:
         progress.close()
     print(format_summary(summary))
@@ -96,6 +98,9 @@ def run(args: argparse.Namespace) -> int:
 async def _fly(args: argparse.Namespace, plan: Any, plan_id: str, state_path: Path,
                options: FlyOptions, control: StopControl, progress: TqdmProgress
                ) -> FlightSummary:
+    from planner.fly import Flight
+    from planner.vehicle import connect_vehicle
+
     loop = asyncio.get_running_loop()
 
     def interrupted() -> None:
@@ -127,7 +132,7 @@ def format_summary(s: FlightSummary) -> str:
     return "\n".join([
         f"flight {'complete' if s.complete else 'stopped'}",
         f"  sorties:     {s.sorties_flown} flown, {s.sorties_planned} planned, "
-        f"{s.replans} replans",
+        f"{s.replans} replan{'' if s.replans == 1 else 's'}",
         f"  flown:       {s.length_m / 1000:.2f} km",
         f"  energy:      {s.energy_used_wh:.1f} Wh used, {s.energy_planned_wh:.1f} Wh planned"
         + ratio,

@@ -109,7 +109,8 @@ def _strips(gap: Area, n: np.ndarray, width_m: float) -> list[Area]:
     a0, a1 = float(along.min()) - 1.0, float(along.max()) + 1.0
     pieces = []
     for v in np.arange(lo, hi, width_m):
-        strip = shapely.Polygon([a0 * d + v * n, a1 * d + v * n, a1 * d + (v + width_m) * n, a0 * d + (v + width_m) * n])
+        v1 = v + width_m
+        strip = shapely.Polygon([a0 * d + v * n, a1 * d + v * n, a1 * d + v1 * n, a0 * d + v1 * n])
         pieces.extend(p for p in area_parts(shapely.intersection(gap, strip)) if p.area > 0)
     return pieces
 

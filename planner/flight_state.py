@@ -268,4 +268,7 @@ def load_state(path: Path) -> FlightState | None:
         data = json.loads(text)
     except ValueError as exc:
         raise FlightStateError(f"{path} is not JSON: {exc}") from exc
-    return state_from_json(data)
+    try:
+        return state_from_json(data)
+    except FlightStateError as exc:
+        raise FlightStateError(f"{path}: {exc}") from None

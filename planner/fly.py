@@ -48,6 +48,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+import numpy as np
+
 from planner import flight_state as fs
 from planner.energy import EnergyModel, horizontal_energy_wh, power_w, vertical_energy_wh
 from planner.errors import (
@@ -60,7 +62,7 @@ from planner.mission import MissionItem, sortie_mission_items
 from planner.model import XY, Plan, Route, Sortie
 from planner.plan_io import sortie_file_name
 from planner.route import PathFinder
-from planner.sorties import route_of, split_route
+from planner.sorties import FlightProfile, route_of, sortie_energy_wh, split_route
 from planner.vehicle import MISSION_STATE_COMPLETE, Vehicle, VehicleStatus
 
 log = logging.getLogger(__name__)
@@ -352,6 +354,7 @@ class FlyOptions:
     stale_s: float = 3.0  # wall seconds without telemetry before the link counts as lost
     link_timeout_s: float = 120.0  # wall seconds of link loss before giving up (state is kept)
     ready_timeout_s: float = 4 * 3600.0  # wall seconds for readiness and charging
+    not_ready_timeout_s: float = 600.0  # wall seconds a vehicle may stay unready (no charge)
     sortie_time_factor: float = 3.0  # a sortie may take this × its planned vehicle time + 300 s
     arm_attempts: int = 3
     arm_retry_s: float = 1.0  # wall seconds between arming attempts
@@ -499,8 +502,8 @@ class Flight:
                     f"{self.state_path} belongs to another plan; remove it to start over")
             if from_sortie != 1:
                 log.warning("--from-sortie ignored: resuming the saved flight state")
-            self.progress.note(f"resuming: {len(saved.done)} sorties done, "
-                               f"{len(saved.pending) + (saved.active is not None)} to go")
+            to_go = len(saved.pending) + (saved.active is not None)
+            self.progress.note(f"resuming: {_n(len(saved.done), 'sortie')} done, {to_go} to go")
             return saved
         state = fs.initial_state(self.plan_id, self.plan.route, self.plan.sorties, from_sortie)
         self._save(state)
@@ -519,12 +522,13 @@ class Flight:
     # -- waiting -------------------------------------------------------------------------
 
     async def _wait_telemetry(self) -> None:
-        """Until position, landed state, flight mode and the vehicle clock have been heard."""
+        """Until position, landed state, flight mode, battery and the vehicle clock are known."""
         async with asyncio.timeout(self.options.link_timeout_s):
             while True:
                 st = self.vehicle.status()
                 if st.has_position and st.vehicle_time_s is not None \
-                        and st.landed_state != "unknown" and st.flight_mode != "unknown":
+                        and st.landed_state != "unknown" and st.flight_mode != "unknown" \
+                        and st.battery_remaining is not None:
                     return
                 await self.vehicle.wait_update(1.0)
 
@@ -532,6 +536,7 @@ class Flight:
         """Connected, home, global position, armable (+ warm-up), and charged to `charge_to`."""
         opts = self.options
         ready_since: float | None = None
+        unready_since: float | None = None
         charge_from: float | None = None
         t_charge0: float | None = None
         async with asyncio.timeout(opts.ready_timeout_s):
@@ -545,8 +550,15 @@ class Flight:
                 now = st.vehicle_time_s or 0.0
                 if not healthy:
                     ready_since = None
-                elif ready_since is None:
-                    ready_since = now
+                    unready_since = unready_since or time.monotonic()
+                    if time.monotonic() - unready_since > opts.not_ready_timeout_s:
+                        raise VehicleError(f"the vehicle has not been ready for "
+                                           f"{opts.not_ready_timeout_s:.0f} s: "
+                                           f"{self._not_ready_reason(st, fresh)}")
+                else:
+                    unready_since = None
+                    if ready_since is None:
+                        ready_since = now
                 warm = self._warm or (ready_since is not None
                                       and now - ready_since >= opts.warmup_margin_s)
                 battery = st.battery_remaining
@@ -585,7 +597,7 @@ class Flight:
 
     def _stop_message(self) -> str:
         left = self.state.sorties_known - len(self.state.done) if self.state else 0
-        return f"stopped on request with {left} sorties left; run again to continue"
+        return f"stopped on request with {_n(left, 'sortie')} left; run again to continue"
 
     # -- one sortie ----------------------------------------------------------------------
 
@@ -719,8 +731,11 @@ class Flight:
                         run.vehicle_step_s = 0.8 * run.vehicle_step_s + 0.2 * max(step, 0.0)
                     run.last_vehicle_time_s = st.vehicle_time_s
                     if st.vehicle_time_s - run.start_vehicle_time_s > planned_s:
-                        raise VehicleError(f"sortie {spec.number} overran its time "
-                                           f"({planned_s:.0f} s of vehicle time)")
+                        raise VehicleError(
+                            f"sortie {spec.number} overran its time ({planned_s:.0f} s of "
+                            f"vehicle time): {st.flight_mode}, "
+                            f"{'armed' if st.armed else 'disarmed'}, {st.landed_state}, "
+                            f"item {st.mission_seq}/{st.mission_total}")
                 if self.control.abort.is_set() and self.state.active.phase != "returning":
                     await self._command_rtl(run, st, xy, "operator")
                     raise FlightAborted("interrupted twice: RTL commanded, state saved; "
@@ -837,8 +852,8 @@ class Flight:
             return
         self.progress.note(f"sortie {active.sortie.number}: {remaining_wh:.1f} Wh left, "
                            f"{need_wh:.1f} Wh needed to return + {reserve_wh:.1f} Wh "
-                           "reserve: returning early")
-        await self._command_rtl(run, st, xy, "low_battery", need_wh, remaining_wh)
+                           f"reserve (finishing the sortie: {finish_wh:.1f} Wh): returning early")
+        await self._command_rtl(run, st, xy, "low_battery", need_wh, remaining_wh, finish_wh)
 
     def _energy_budget(self, st: VehicleStatus, xy: XY, scale: float
                        ) -> tuple[float, float, float]:
@@ -857,11 +872,14 @@ class Flight:
 
     def _finish_wh(self, active: fs.ActiveSortie, st: VehicleStatus, xy: XY, scale: float
                    ) -> float:
-        """Energy to fly the rest of the sortie as planned, then land on the dock."""
+        """Energy to fly the rest of the sortie as planned (corners included), then land."""
         model = scaled_model(self.plan.energy, scale)
-        left_m = remaining_sortie_m(active.sortie.sortie, active.last_reached, xy)
-        return (horizontal_energy_wh(model, left_m, self.plan.speed_m_s)
-                + vertical_energy_wh(model, -max(st.relative_alt_m or 0.0, 0.0)))
+        rest = [xy] + [w.xy for w in active.sortie.waypoints[active.last_reached + 1:]]
+        profile = FlightProfile(model, self.plan.speed_m_s, max(st.relative_alt_m or 0.0, 0.1),
+                                self.plan.corner_s)
+        # The planner's sortie energy with the take-off climb taken out: we are up already.
+        return sortie_energy_wh(np.array(rest, dtype=float), profile) - \
+            vertical_energy_wh(model, profile.altitude_m)
 
     def _observed_wh(self, run: _SortieRun, st: VehicleStatus) -> float | None:
         """Energy the battery reports spent on this sortie (counter, else its percentage)."""
@@ -879,16 +897,17 @@ class Flight:
                               self.state.energy_scale)
 
     async def _command_rtl(self, run: _SortieRun, st: VehicleStatus, xy: XY | None, reason: str,
-                           need_wh: float | None = None, remaining_wh: float | None = None
-                           ) -> None:
+                           need_wh: float | None = None, remaining_wh: float | None = None,
+                           finish_wh: float | None = None) -> None:
         assert self.state is not None
         run.stop_xy = xy
         self._save(fs.set_phase(self.state, "returning", rtl_reason=reason))
-        self._log_rtl(run, st, reason, need_wh, remaining_wh)
+        self._log_rtl(run, st, reason, need_wh, remaining_wh, finish_wh)
         await self.vehicle.return_to_launch()
 
     def _log_rtl(self, run: _SortieRun, st: VehicleStatus, reason: str,
-                 need_wh: float | None, remaining_wh: float | None) -> None:
+                 need_wh: float | None, remaining_wh: float | None,
+                 finish_wh: float | None = None) -> None:
         assert self.state is not None and self.state.active is not None
         active = self.state.active
         self.flog.write("rtl", sortie=active.sortie.number, reason=reason,
@@ -897,6 +916,7 @@ class Flight:
                                                           if active.last_reached >= 0 else None),
                         last_full_swath=last_full_swath(active.sortie.sortie, active.last_reached),
                         need_wh=_r(need_wh), remaining_wh=_r(remaining_wh),
+                        finish_wh=_r(finish_wh),
                         energy_scale=round(self._scale(run, st), 3), lat=st.lat_deg,
                         lon=st.lon_deg, vehicle_time_s=st.vehicle_time_s)
 
@@ -973,7 +993,7 @@ class Flight:
                         from_waypoint=rest.waypoints[0].route_index,
                         from_xy=[round(v, 2) for v in rest.waypoints[0].xy])
         self.progress.note(f"replanned the remainder ({len(rest)} waypoints) into "
-                           f"{len(sorties)} sortie(s), energy ×{scale:.2f}")
+                           f"{_n(len(sorties), 'sortie')}, energy ×{scale:.2f}")
         return route_of(sorties), tuple(sorties)
 
     # -- resume --------------------------------------------------------------------------
@@ -997,7 +1017,8 @@ class Flight:
                 self.plan.battery.capacity_wh
             # The flight before the restart was not watched: model it at the known scale, so
             # the observed/modelled ratio is not skewed by energy spent out of sight.
-            run.track = TrackEnergy(modelled_wh=run.consumed_wh / self.state.energy_scale)
+            run.track = TrackEnergy(modelled_wh=run.consumed_wh / self.state.energy_scale,
+                                    length_m=_path_m(spec.sortie, active.last_reached))
         self.vehicle.take_track()
         airborne = st.armed or st.in_air
         self.progress.note(f"resuming sortie {spec.number}: vehicle "
@@ -1077,6 +1098,12 @@ class Flight:
             wall_time_s=time.monotonic() - self._t0_wall, dry_run=dry_run, reason=reason)
 
 
+def _path_m(sortie: Sortie, last_reached: int) -> float:
+    """Planned horizontal length of the sortie up to its waypoint `last_reached`."""
+    wps = sortie.waypoints[: last_reached + 1]
+    return sum(math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(wps, wps[1:]))
+
+
 def _seq_of(seq_map: Sequence[int | None], waypoint_index: int) -> int:
     """The mission seq of the sortie's waypoint `waypoint_index` (-1 if none reached)."""
     if waypoint_index < 0:
@@ -1093,6 +1120,10 @@ def _xy_key(xy: XY) -> tuple[int, int]:
 
 def _pct(fraction: float | None) -> str:
     return f"{fraction * 100:.0f}%" if fraction is not None else "?"
+
+
+def _n(count: int, noun: str) -> str:
+    return f"{count} {noun}{'' if count == 1 else 's'}"
 
 
 def _num(value: float | None) -> str:

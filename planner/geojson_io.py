@@ -140,7 +140,8 @@ def _check_crs(obj: dict[str, Any]) -> None:
     crs = obj.get("crs")
     if crs is None:
         return
-    name = crs.get("properties", {}).get("name") if isinstance(crs, dict) and isinstance(crs.get("properties"), dict) else None
+    props = crs.get("properties") if isinstance(crs, dict) else None
+    name = props.get("name") if isinstance(props, dict) else None
     if not isinstance(name, str) or name.strip().lower() not in WGS84_CRS_NAMES:
         raise YardError(f"projected or unknown CRS {name or crs!r}: GeoJSON must be WGS84 lon/lat (RFC 7946)")
 
@@ -199,7 +200,8 @@ def _classify(features: list[Feature]) -> tuple[Feature | None, list[Feature], l
     role = lambda f: f[1].get("role")  # noqa: E731
     yards = [f for f in polys if role(f) == "yard"]
     if len(yards) > 1:
-        raise YardError(f"{len(yards)} polygons have role \"yard\"; give exactly one (a MultiPolygon for several parts)")
+        raise YardError(f"{len(yards)} polygons have role \"yard\"; "
+                        "give exactly one (a MultiPolygon for several parts)")
     yard = yards[0] if yards else next((f for f in polys if role(f) != "no-fly"), None)
     nofly = [f for f in polys if role(f) == "no-fly" and f is not yard]
     docks = [f for f in features if role(f) == "dock"]

@@ -35,6 +35,7 @@ from planner.swaths import Edges, edge_directions_deg, generate_swaths, sweep_st
 
 
 Progress = Callable[[str, int, int], None]
+COVERAGE_TARGET = 0.995
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class PlanOptions:
     overlap_m: float = 2.0
     margin_m: float = 1.0
     corner_s: float = DEFAULT_CORNER_S
-    routed_angles: int | None = None  # None: 4..16, more for small yards (see _shortlist_size)
+    routed_angles: int | None = None  # None: 2..16, more for small yards (see _shortlist_size)
 
 
 def plan_yard(yard: Yard, options: PlanOptions = PlanOptions(), progress: Progress | None = None) -> Plan:
@@ -93,6 +94,10 @@ def plan_yard(yard: Yard, options: PlanOptions = PlanOptions(), progress: Progre
     angle, repaired, sorties = _best_sweep(flyable, yard.dock_xy, spacing, edge_offset, o, sweep, fly, progress)
     legs = np.concatenate([sweep_legs(Route(s.waypoints)) for s in sorties])
     cov = coverage_ratio(legs, yard.free_area, fw, fh)
+    if cov < COVERAGE_TARGET:
+        warnings.append(f"coverage is {100 * cov:.2f}% (< {100 * COVERAGE_TARGET:g}%): parts of the free area "
+                        "cannot be seen from where the drone may fly (gaps narrower than the margin, pockets "
+                        "behind obstacles); see preview.png")
     return Plan(yard=yard, camera=o.camera, tag=o.tag, energy=o.energy, battery=o.battery,
                 altitude_m=float(altitude), readable_altitude_m=float(readable), spacing_m=float(spacing),
                 angle_deg=float(angle), margin_m=o.margin_m, overlap_m=o.overlap_m, speed_m_s=o.speed_m_s,
@@ -190,8 +195,11 @@ def _best_sweep(flyable: Area, dock_xy: tuple[float, float], spacing: float, edg
 
 
 def _shortlist_size(swath_count: int) -> int:
-    """How many angles to route in full: ~600 swaths' worth of work, between 4 and 16."""
-    return int(np.clip(600 // max(swath_count, 1), 4, 16))
+    """How many angles to route in full: ~600 swaths' worth of work, between 2 and 16.
+
+    On big yards the radial candidate (always added) nearly always wins, so two more suffice.
+    """
+    return int(np.clip(600 // max(swath_count, 1), 2, 16))
 
 
 def _radial_bearing(area: Area, dock_xy: tuple[float, float]) -> float | None:

@@ -24,8 +24,10 @@ from planner.errors import InfeasiblePlan
 from planner.model import XY, Area, Route, Swath, Waypoint, area_parts
 
 COVER_TOL_M = 1e-4
-MAX_BEND_VERTICES = 1500
+SIMPLIFY_ABOVE_BEND_VERTICES = 400
+MAX_BEND_VERTICES = 3000
 _PAIRS_PER_CALL = 250_000
+_TOWARDS_CACHE = 4096
 _NEAREST_CANDIDATES = 8
 _FIRST_TRY = 8
 _CHUNK_CELLS = 2_000_000
@@ -34,16 +36,16 @@ _CHUNK_CELLS = 2_000_000
 def flyable_area(free_area: Area, margin_m: float) -> Area:
     """The free area shrunk by the safety margin (mitred, so corners keep few vertices).
 
-    A very wiggly outline (more than MAX_BEND_VERTICES bend vertices) is simplified for path
-    planning without giving up any of the margin: shrink by margin + tol, then simplify by
-    tol, which moves no edge outwards by more than tol; tol doubles from 5 cm up to margin/2.
+    A very wiggly outline (over SIMPLIFY_ABOVE_BEND_VERTICES bend vertices) is simplified for
+    path planning without giving up any of the margin: shrink by margin + tol, then simplify
+    by tol, which moves no edge outwards by more than tol; tol doubles from 5 cm to margin/2.
     Returns an empty Polygon when nothing is left.
     """
     if margin_m < 0:
         raise ValueError("margin_m must be >= 0")
     area = _shrink(free_area, margin_m)
     tol = 0.05
-    while len(bend_vertices(area)) > MAX_BEND_VERTICES and tol <= margin_m / 2:
+    while len(bend_vertices(area)) > SIMPLIFY_ABOVE_BEND_VERTICES and tol <= margin_m / 2:
         area = _clean(shapely.simplify(_shrink(free_area, margin_m + tol), tol, preserve_topology=True))
         tol *= 2
     return area
@@ -71,6 +73,7 @@ class PathFinder:
         self._cover = area.buffer(COVER_TOL_M, join_style="mitre")
         shapely.prepare(self._cover)
         self.nodes = bend_vertices(area)
+        self._towards_cache: dict[XY, tuple[np.ndarray, np.ndarray]] = {}
         self._dist, self._pred = self._all_pairs()
 
     def _all_pairs(self) -> tuple[np.ndarray, np.ndarray]:
@@ -78,8 +81,9 @@ class PathFinder:
         if n == 0:
             return np.zeros((0, 0)), np.zeros((0, 0), dtype=np.int32)
         i, j = np.triu_indices(n, k=1)
-        vis = np.concatenate([self.visible_many(self.nodes[i[k:k + _PAIRS_PER_CALL]], self.nodes[j[k:k + _PAIRS_PER_CALL]])
-                              for k in range(0, len(i), _PAIRS_PER_CALL)]) if len(i) else np.zeros(0, bool)
+        chunks = [slice(k, k + _PAIRS_PER_CALL) for k in range(0, len(i), _PAIRS_PER_CALL)]
+        vis = np.concatenate([self.visible_many(self.nodes[i[c]], self.nodes[j[c]]) for c in chunks] or
+                             [np.zeros(0, dtype=bool)])
         i, j = i[vis], j[vis]
         w = np.hypot(*(self.nodes[i] - self.nodes[j]).T)
         graph = csr_matrix((np.r_[w, w], (np.r_[i, j], np.r_[j, i])), shape=(n, n))
@@ -120,11 +124,8 @@ class PathFinder:
         rest = np.flatnonzero(~direct)
         n = len(self.nodes)
         if len(rest) and n:
-            vt = self.visible_many(np.tile(t, (n, 1)), self.nodes)
-            jt = np.flatnonzero(vt)
-            if len(jt):
-                via = self._dist[:, jt] + np.hypot(*(self.nodes[jt] - t).T)[None, :]
-                g, gj = via.min(axis=1), jt[np.argmin(via, axis=1)]
+            g, gj = self._towards(t)
+            if np.isfinite(g).any():
                 best = np.concatenate([self._first_visible(pts[chunk], g) for chunk in
                                        np.array_split(rest, max(1, len(rest) * n // _CHUNK_CELLS))])
                 for r, k in enumerate(rest):
@@ -139,6 +140,26 @@ class PathFinder:
                     f"no obstacle-free path from ({pts[k][0]:.1f}, {pts[k][1]:.1f}) to ({t[0]:.1f}, {t[1]:.1f}) m "
                     "inside the flyable area")
         return out  # type: ignore[return-value]
+
+    def _towards(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For target t: g[i] = shortest length from node i to t, and the last node on that path.
+
+        Cached per target: the greedy ordering asks about the same swath ends many times.
+        """
+        key = (float(t[0]), float(t[1]))
+        hit = self._towards_cache.get(key)
+        if hit is None:
+            n = len(self.nodes)
+            jt = np.flatnonzero(self.visible_many(np.tile(t, (n, 1)), self.nodes))
+            if len(jt):
+                via = self._dist[:, jt] + np.hypot(*(self.nodes[jt] - t).T)[None, :]
+                hit = (via.min(axis=1), jt[np.argmin(via, axis=1)])
+            else:
+                hit = (np.full(n, np.inf), np.zeros(n, dtype=np.int64))
+            if len(self._towards_cache) >= _TOWARDS_CACHE:
+                self._towards_cache.clear()
+            self._towards_cache[key] = hit
+        return hit
 
     def _first_visible(self, pts: np.ndarray, g: np.ndarray) -> np.ndarray:
         """For each point, the node i it sees that minimises |p − node_i| + g[i] (−1 if none).
@@ -203,9 +224,12 @@ def shortest_path(free_area: Area, a_xy: XY, b_xy: XY) -> list[XY]:
     return PathFinder(free_area).path(a_xy, b_xy)
 
 
-def path_length_m(path: Sequence[XY]) -> float:
+def path_length_m(path: Sequence[XY] | np.ndarray) -> float:
+    """Length of a polyline given as a sequence of points."""
+    if len(path) < 16:  # the common short path: plain floats beat numpy's call overhead
+        return float(sum(math.dist(a, b) for a, b in zip(path, path[1:])))
     p = np.asarray(path, dtype=float).reshape(-1, 2)
-    return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
+    return float(np.hypot(*np.diff(p, axis=0).T).sum())
 
 
 class SwathEnds:

@@ -168,7 +168,6 @@ class MavsdkVehicle:
         self._reached: deque[int] = deque(maxlen=REACHED_QUEUE_LEN)
         self._track: deque[TrackSample] = deque(maxlen=TRACK_QUEUE_LEN)
         self._changed = asyncio.Event()
-        self._battery_capacity_wh: float | None = None
 
     # -- telemetry -------------------------------------------------------------------------
 

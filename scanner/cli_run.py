@@ -17,7 +17,6 @@ from typing import Any
 
 from scanner.errors import BadParameter, BadTwin, ScannerError, SourceError
 
-log = logging.getLogger(__name__)
 
 DEFAULT_MAVLINK = "udpin://0.0.0.0:14550"
 
@@ -47,11 +46,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="at exit, how long to keep retrying pending uploads (default 10); the rest stays in the outbox")
     p.add_argument("--pace-fps", type=float, default=None,
                    help="read a file or folder like a camera at this rate (latest frame wins)")
-    p.add_argument("--latency-ms", type=float, default=0.0,
-                   help="camera latency: a frame was taken this long before it was read (default 0); "
-                        "frames are matched to the pose of that moment")
+    p.add_argument("--latency-ms", default="auto", metavar="MS|auto",
+                   help="camera latency: a frame was taken this long before it was read, and is matched to the "
+                        "pose of that moment; 'auto' (default) learns it in flight from products seen on lanes "
+                        "flown in opposite directions (0 until it can)")
+    p.add_argument("--max-yaw-rate-deg-s", type=float, default=0.0,
+                   help="skip frames taken while the vehicle yaws faster than this, in deg/s (default 0: keep "
+                        "all); with an unknown camera latency their heading is off by rate x latency")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (tests, benchmarks)")
-    p.add_argument("--no-progress", action="store_true", help="log the status line instead of a live display")
+    p.add_argument("--no-progress", action="store_true", help="print the status line every 10 s instead of a live display")
     add_core_options(p)
     p.set_defaults(run=run)
     return p
@@ -79,8 +82,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.snapshot_s <= 0:
         raise BadParameter("--snapshot-s must be positive")
-    if not 0 <= args.latency_ms <= 10_000:
-        raise BadParameter("--latency-ms must lie in [0, 10000]")
+    latency_s, estimate_latency = parse_latency(args.latency_ms)
+    if args.max_yaw_rate_deg_s < 0:
+        raise BadParameter("--max-yaw-rate-deg-s must be >= 0")
     source = open_source(args.source)
     mavlink = None if args.mavlink.lower() == "none" else args.mavlink
     previous = None if args.fresh else load_previous(args.out)
@@ -92,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
     config = DaemonConfig(out=args.out, snapshot_s=args.snapshot_s, process_on_ground=args.process_on_ground,
                           flush_timeout_s=args.flush_timeout_s, flight_log=args.flight_log,
                           max_frames=args.max_frames, source_uri=source.description,
-                          video_latency_s=args.latency_ms / 1000.0)
+                          video_latency_s=latency_s, estimate_latency=estimate_latency,
+                          max_yaw_rate_deg_s=args.max_yaw_rate_deg_s or None)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     display = StatusDisplay(live=not args.no_progress and sys.stderr.isatty())
     daemon = Daemon(config, source, core, write_twin=write_twin, previous=previous, mavlink_url=mavlink,
@@ -106,12 +111,26 @@ def run(args: argparse.Namespace) -> int:
                       "relations": len(twin.get("relations", [])),
                       "frames_processed": c["frames_processed"], "frames_dropped": c["frames_dropped"],
                       "frames_corrupt": c["frames_corrupt"], "frames_skipped_ground": c["frames_skipped_ground"],
+                      "frames_skipped_turning": c["frames_skipped_turning"],
                       "pending_uploads": uploader.status.pending if uploader else 0}))
     return 0
 
 
+def parse_latency(text: str) -> tuple[float, bool]:
+    """(`--latency-ms` in seconds, whether to estimate it) from 'auto' or a number of ms."""
+    if str(text).strip().lower() == "auto":
+        return 0.0, True
+    try:
+        ms = float(text)
+    except ValueError:
+        raise BadParameter(f"--latency-ms must be a number of milliseconds or 'auto', got {text!r}") from None
+    if not 0 <= ms <= 10_000:
+        raise BadParameter("--latency-ms must lie in [0, 10000]")
+    return ms / 1000.0, False
+
+
 class StatusDisplay:
-    """The status line: a live tqdm bar on a terminal, else a log line every 10 updates."""
+    """The status line: a live tqdm line on a terminal, else a plain line on stderr every 10 updates."""
 
     def __init__(self, live: bool) -> None:
         self._bar: Any = None
@@ -126,7 +145,7 @@ class StatusDisplay:
         if self._bar is not None:
             self._bar.set_description_str(line)
         elif self._n % 10 == 1:
-            log.info("%s", line)
+            print(f"yard-scan run: {line}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self._bar is not None:

@@ -9,11 +9,17 @@ Tasks (all stop when `stop` is set, or when a finite source ends):
   executor's ``flight-log.jsonl``, tailed for sortie numbers and mission-seq → plan-waypoint maps;
 * **processor** — each frame is stamped with the mission state nearest in time to its capture
   (sortie, waypoint, lat/lon/height, heading); the capture time is the read time minus the
-  camera's known latency (`video_latency_s`: exposure, encoding and transport, which an IP
-  camera does not report) and handed to the scanner core in one dedicated
+  camera's latency (`video_latency_s`: exposure, encoding and transport, which an IP camera
+  does not report). With `estimate_latency` the daemon learns it from the products
+  themselves (`scanner.telemetry.LatencyEstimator`: fixes of one product from lanes flown in
+  opposite directions disagree by 2 · speed · latency) and applies it to the frames that follow and handed to the scanner core in one dedicated
   worker thread (the core is stateful; the same thread also builds the snapshots, so the two
   never race). Corrupt frames are counted and skipped; so are frames taken while disarmed or
-  on the ground, unless `process_on_ground`;
+  on the ground, unless `process_on_ground`, and, if `max_yaw_rate_deg_s` is set, frames taken
+  while the vehicle yaws faster than that (measured on the receiver's clock): with an unknown
+  delay between the camera and the telemetry, their heading — and with it every north-up
+  relation and metric offset they give — is off by rate × delay (30 °/s × 0.3 s = 9°). Off by
+  default, because lane-end turns also see tags;
 * **snapshot writer** — the twin, written atomically every `snapshot_s` and at exit; after each
   sortie (a disarm edge) and at exit it is also queued for upload;
 * **uploader** — `scanner.upload.Uploader`, a durable outbox drained with backoff;
@@ -57,7 +63,7 @@ from scanner.mavlink_io import MavlinkReader
 from scanner.model import FrameResult, Pose
 from scanner.payload import DEFAULT_ID_PATTERN
 from scanner.status import DaemonCounters, RateMeter, StatusView, format_status
-from scanner.telemetry import FlightLogIndex, MissionState, MissionTracker
+from scanner.telemetry import FlightLogIndex, LatencyEstimator, MissionState, MissionTracker
 from scanner.upload import Uploader
 from scanner.video_io import CapturedFrame, FrameReader, FrameSource, LatestFrameQueue
 
@@ -66,6 +72,7 @@ log = logging.getLogger(__name__)
 STOP_POLL_S = 0.2
 # A pose older than this (the link dropped) still gives sortie and waypoint, not a position.
 MAX_POSE_AGE_S = 2.0
+LATENCY_UPDATE_FRAMES = 5  # re-estimate the camera latency every 5 frames with tags
 
 
 class ScanCore(Protocol):
@@ -93,6 +100,8 @@ class DaemonConfig:
     max_frames: int | None = None
     source_uri: str | None = None
     video_latency_s: float = 0.0
+    estimate_latency: bool = False
+    max_yaw_rate_deg_s: float | None = None
 
 
 def pose_for(state: MissionState | None, frame_t_s: float, flight_log: FlightLogIndex | None) -> Pose | None:
@@ -120,6 +129,7 @@ class DaemonStatus:
     armed: bool = False
     snapshots: int = 0
     runs: int = 0
+    latency_s: float | None = None
 
 
 class Daemon:
@@ -158,6 +168,10 @@ class Daemon:
         self._core_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scan-core")
         self._rate = RateMeter()
         self._clock_offset_s = time.time() - time.monotonic()
+        self.latency = LatencyEstimator()
+        self._geo_origin: tuple[float, float] | None = None
+        if self.state.latency_s is None:
+            self.state.latency_s = config.video_latency_s
 
     # ---- lifecycle -------------------------------------------------------------------
 
@@ -222,7 +236,7 @@ class Daemon:
             c.max_latency_ms = max(c.max_latency_ms, c.last_latency_ms)
             self.state.frame_index = frame.index + 1
             await self._process_one(loop, frame)
-            if limit is not None and c.frames_processed + c.frames_skipped_ground + c.frames_corrupt >= limit:
+            if limit is not None and c.frames_read_total >= limit:
                 return
 
     async def _process_one(self, loop: asyncio.AbstractEventLoop, frame: CapturedFrame) -> None:
@@ -230,10 +244,15 @@ class Daemon:
         if frame.image is None:
             c.frames_corrupt += 1
             return
-        taken_s = frame.t_s - self.config.video_latency_s  # when the camera saw it, not when we read it
+        latency_s = self.state.latency_s or 0.0
+        taken_s = frame.t_s - latency_s  # when the camera saw it, not when we read it
         state = self.tracker.nearest(taken_s) if self.mavlink is not None else None
         if self.mavlink is not None and not self.config.process_on_ground and not (state and state.in_air):
             c.frames_skipped_ground += 1
+            return
+        limit = self.config.max_yaw_rate_deg_s
+        if state is not None and limit and abs(state.yaw_rate_deg_s) > limit:
+            c.frames_skipped_turning += 1  # the heading of this frame is not known well enough
             return
         pose = pose_for(state, taken_s, self.flight_log)
         t_unix = taken_s + self._clock_offset_s
@@ -256,6 +275,28 @@ class Daemon:
         if result.detections:
             c.frames_with_tags += 1
             c.detections += len(result.detections)
+        if self.config.estimate_latency and state is not None and pose is not None and pose.lat is not None:
+            self._learn_latency(result, state, latency_s)
+            if result.geo and c.frames_with_tags % LATENCY_UPDATE_FRAMES == 0:
+                self._update_latency()
+
+    def _learn_latency(self, result: FrameResult, state: MissionState, applied_s: float) -> None:
+        from scanner.georef import latlon_to_offset
+
+        for fix in result.geo:
+            if self._geo_origin is None:
+                self._geo_origin = (fix.lat, fix.lon)
+            east_m, north_m = latlon_to_offset(self._geo_origin[0], self._geo_origin[1], fix.lat, fix.lon)
+            self.latency.add(fix.id, east_m, north_m, state.v_east_m_s, state.v_north_m_s, applied_s)
+
+    def _update_latency(self) -> None:
+        estimate = self.latency.estimate()
+        if estimate is None:
+            return
+        old = self.state.latency_s or 0.0
+        if abs(estimate - old) > 0.05:
+            log.info("camera latency estimated at %.0f ms (was %.0f ms)", estimate * 1000, old * 1000)
+        self.state.latency_s = estimate
 
     def _on_message(self, msg: dict[str, Any], t_s: float) -> None:
         s = self.tracker.state
@@ -329,6 +370,8 @@ class Daemon:
                 "armed": self.state.armed,
                 "runs": self.state.runs,
                 "waypoint_basis": "route_index" if self.flight_log is not None else "mission_seq",
+                "latency_s": self.state.latency_s,
+                "latency_estimated": self.config.estimate_latency,
                 "counters": asdict(c),
                 "source": self.config.source_uri,
             },
@@ -343,6 +386,8 @@ class Daemon:
         self.state.sortie = int(block.get("sortie", 0) or 0)
         self.state.armed = bool(block.get("armed", False))
         self.state.runs = int(block.get("runs", 0))
+        if self.config.estimate_latency and isinstance(block.get("latency_s"), (int, float)):
+            self.state.latency_s = float(block["latency_s"])
         counters = block.get("counters")
         if isinstance(counters, dict):
             known = DaemonCounters.__dataclass_fields__
@@ -356,7 +401,7 @@ class Daemon:
     def status_line(self) -> str:
         c = self.state.counters
         s = self.tracker.state
-        fps = self._rate.sample(time.monotonic(), c.frames_processed + c.frames_skipped_ground)
+        fps = self._rate.sample(time.monotonic(), c.frames_read_total)
         view = StatusView(
             fps=fps, counters=c, products=self.core.product_count, relations=self.core.relation_count,
             sortie=self._current_sortie(),

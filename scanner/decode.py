@@ -6,7 +6,9 @@ Strategy (measured on 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 1. Decode a 2× downscaled grey copy (~4 ms instead of ~35 ms at full resolution). Measured
    on 10 composed 4K frames of 20 tags at random rotations, the downscaled pass alone finds
    200/200 at 6 px/module, 198/200 at 5 and 5.5, 187/200 at 4.5 and 188/200 at 4, so the
-   pipeline uses it only while the previous frame's smallest module was ≥ 6 px.
+   pipeline uses it only while the previous frame's smallest module was ≥ 6 px. Between 5
+   and 6 px/module it decodes a 1.5× (bilinear) copy instead: 160/160 at 5 px/module,
+   158/160 at 4, in ~10 ms against ~32 ms at full resolution.
 2. Refine hits on a full-resolution view around them: decode the small region again for
    exact corners (a view, not a copy, of the frame). The pipeline does this only for tags
    without a ring, since a ring's centre is the product's position (Algorithm 2).
@@ -20,7 +22,6 @@ Strategy (measured on 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass
 from typing import Protocol, Sequence
@@ -31,9 +32,8 @@ import numpy as np
 from .errors import DecoderUnavailable
 from .model import Point, RawCode
 
-log = logging.getLogger(__name__)
-
 MIN_MODULE_PX_FOR_DOWNSCALE = 5.8  # 6 px/module nominal, less the decoder's ~3 % side error
+MIN_MODULE_PX_FOR_THIRD = 4.75  # 1.5× downscale from 5 px/module nominal
 FULL_RES_WIDTH_PX = 2560  # frames narrower than this are decoded at full resolution
 QR_MODULES_V1 = 21
 
@@ -123,7 +123,7 @@ def make_decoder(name: str) -> Decoder:
 class DecodeConfig:
     """Knobs of `find_tags`. `downscale` None = automatic (2 on frames ≥ 2560 px wide)."""
 
-    downscale: int | None = None
+    downscale: float | None = None
     fallback: bool = True
     full_res_if_empty: bool = True
     thorough: bool = False  # always run the full-resolution pass as well (offline `detect`)
@@ -211,12 +211,17 @@ def _near_any(centre: Point, found: Sequence[FoundCode], radius_px: float) -> bo
     return any(math.dist(centre, _centre(f.corners_px)) < radius_px for f in found)
 
 
-def decode_factor(width_px: int, config: DecodeConfig, module_px_hint: float | None) -> int:
-    """The downscale factor of the first decode pass."""
-    factor = config.downscale if config.downscale is not None else (2 if width_px >= FULL_RES_WIDTH_PX else 1)
-    if module_px_hint is not None and module_px_hint < MIN_MODULE_PX_FOR_DOWNSCALE:
-        factor = 1
-    return max(1, factor)
+def decode_factor(width_px: int, config: DecodeConfig, module_px_hint: float | None) -> float:
+    """The downscale factor of the first decode pass: 2, 1.5 or 1 (see the module docstring)."""
+    if config.downscale is not None:
+        return max(1.0, float(config.downscale))
+    if width_px < FULL_RES_WIDTH_PX:
+        return 1.0
+    if module_px_hint is None or module_px_hint >= MIN_MODULE_PX_FOR_DOWNSCALE:
+        return 2.0
+    if module_px_hint >= MIN_MODULE_PX_FOR_THIRD:
+        return 1.5
+    return 1.0
 
 
 def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeConfig(),
@@ -253,8 +258,8 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
     if factor > 1:
         if small is None:
             small = downscaled(gray, factor)
-        absorb(decoder.decode(small), float(factor), f"downscale{factor}")
-        passes.append(f"downscale{factor}")
+        absorb(decoder.decode(small), gray.shape[1] / small.shape[1], f"downscale{factor:g}")
+        passes.append(f"downscale{factor:g}")
         if config.refine:
             found = [refine_code(gray, decoder, f) for f in found]
     if factor == 1 or config.thorough or (config.full_res_if_empty and not found):
@@ -269,10 +274,13 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
     return found, passes
 
 
-def downscaled(gray: np.ndarray, factor: int) -> np.ndarray:
-    """`gray` shrunk by the integer `factor` (area averaging: the fast integer path)."""
+def downscaled(gray: np.ndarray, factor: float) -> np.ndarray:
+    """`gray` shrunk by `factor`: area averaging for 2 (OpenCV's fast integer path), bilinear
+    otherwise (non-integer area resampling costs ~10 ms on 4K; bilinear decodes as well)."""
     h, w = gray.shape[:2]
-    return cv2.resize(gray, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+    if factor == int(factor):
+        return cv2.resize(gray, (w // int(factor), h // int(factor)), interpolation=cv2.INTER_AREA)
+    return cv2.resize(gray, (round(w / factor), round(h / factor)), interpolation=cv2.INTER_LINEAR)
 
 
 def tag_geometry(corners: Sequence[Point]) -> tuple[Point, float]:

@@ -35,6 +35,43 @@ def _rotation_ned(heading_deg: float, pitch_deg: float, roll_deg: float) -> np.n
     return rz @ ry @ rx
 
 
+def _unit_plane_m(points_px: np.ndarray, width_px: int, height_px: int, focal_px: float,
+                  rotation: np.ndarray) -> np.ndarray:
+    """(east, north) where each pixel's ray meets a horizontal plane 1 m below the lens (NaN if never)."""
+    rays = np.column_stack([-(points_px[:, 1] - height_px / 2.0) / focal_px,
+                            (points_px[:, 0] - width_px / 2.0) / focal_px, np.ones(len(points_px))])
+    ned = rays @ rotation.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(ned[:, 2] > 1e-6, 1.0 / ned[:, 2], np.nan)
+    return np.column_stack([t * ned[:, 1], t * ned[:, 0]])
+
+
+def tag_plane_offsets_m(points_px: np.ndarray, sides_px: np.ndarray, tag_size_m: float, width_px: int,
+                        height_px: int, focal_px: float, heading_deg: float, pitch_deg: float = 0.0,
+                        roll_deg: float = 0.0) -> np.ndarray:
+    """(N, 2) (east, north) from below the lens of tags seen at `points_px` with apparent `sides_px`.
+
+    A horizontal plane a distance D below the lens is the plane 1 m below scaled by D about
+    the lens, so its local magnification at a pixel is m₁(u, v) / D, where m₁ (pixels per
+    metre at D = 1) comes from the ray geometry. A tag's apparent side then gives its own
+    plane: D = tag_size · m₁ / side, which holds under roll and pitch too (where a tilted
+    plane's magnification varies across the image by several per cent). The tag is where
+    its ray meets that plane.
+    """
+    pts = np.asarray(points_px, np.float64).reshape(-1, 2)
+    rot = _rotation_ned(heading_deg, pitch_deg, roll_deg)
+    base = _unit_plane_m(pts, width_px, height_px, focal_px, rot)
+    du = _unit_plane_m(pts + [0.5, 0.0], width_px, height_px, focal_px, rot) - \
+        _unit_plane_m(pts - [0.5, 0.0], width_px, height_px, focal_px, rot)
+    dv = _unit_plane_m(pts + [0.0, 0.5], width_px, height_px, focal_px, rot) - \
+        _unit_plane_m(pts - [0.0, 0.5], width_px, height_px, focal_px, rot)
+    area_m2_per_px2 = np.abs(du[:, 0] * dv[:, 1] - du[:, 1] * dv[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m1_px_per_m = 1.0 / np.sqrt(area_m2_per_px2)
+    depth_m = tag_size_m * m1_px_per_m / np.asarray(sides_px, np.float64)
+    return base * depth_m[:, None]
+
+
 def ground_offset_m(u_px: float, v_px: float, width_px: int, height_px: int, focal_px: float,
                     distance_m: float, heading_deg: float, pitch_deg: float = 0.0,
                     roll_deg: float = 0.0) -> tuple[float, float]:

@@ -9,6 +9,7 @@ is a view.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from statistics import median
@@ -21,15 +22,17 @@ from planner.camera import CameraModel
 
 from .decode import (DecodeConfig, Decoder, FoundCode, ZxingDecoder, decode_factor, downscaled, find_tags,
                      refine_code, tag_geometry)
-from .direction import DEFAULT_TAU_PX, classify, image_to_layout, rotate_north_up
+from .direction import DEFAULT_TAU_PX, classify, rotate_north_up
 from .errors import BadImage, BadParameter
-from .georef import georeference
+from .georef import focal_px_for, georeference, offset_to_latlon, tag_plane_offsets_m
 from .model import (Detection, FrameKind, FrameResult, GeoFix, Pose, Provenance, Rejected, RelationObservation,
                     Tag)
 from .payload import DEFAULT_ID_PATTERN, compile_id_pattern, escape_text, validate_payload
 from .rings import RingConfig, find_ring
 
 DEFAULT_NEIGHBOURS = 8
+RING_RATIO_GAIN = 0.05  # running-mean gain of the ring-radius/tag-side estimate
+RING_SIDE_TOLERANCE = 0.05  # a ring-derived side further than this from the measured one is ignored
 
 
 @dataclass(frozen=True)
@@ -96,8 +99,12 @@ def neighbour_pairs(points: np.ndarray, k: int) -> list[tuple[int, int]]:
 
 
 def relate(detections: Sequence[Detection], heading_deg: float | None, tau_px: float,
-           scale_m_px: float | None, k: int) -> tuple[RelationObservation, ...]:
-    """Algorithm 3 on neighbouring pairs, both ways; north-up when `heading_deg` is known."""
+           ground_m: np.ndarray | None, k: int) -> tuple[RelationObservation, ...]:
+    """Algorithm 3 on neighbouring pairs, both ways; north-up when `heading_deg` is known.
+
+    `ground_m` holds each detection's metric position in layout axes (from `ground_positions`);
+    a pair's `offset_m` is their difference, None without it.
+    """
     frame: FrameKind = "image" if heading_deg is None else "north-up"
     pts = np.array([d.position_px for d in detections], dtype=np.float64).reshape(-1, 2)
     out = []
@@ -105,13 +112,50 @@ def relate(detections: Sequence[Detection], heading_deg: float | None, tau_px: f
         dx, dy = float(pts[j, 0] - pts[i, 0]), float(pts[j, 1] - pts[i, 1])
         cx, cy = (dx, dy) if heading_deg is None else rotate_north_up(dx, dy, heading_deg)
         direction = classify(cx, cy, tau_px)
-        lx, ly = image_to_layout(dx, dy, heading_deg)
-        off = None if scale_m_px is None else (lx * scale_m_px, ly * scale_m_px)
-        back = None if off is None else (-off[0], -off[1])
+        off = back = None
+        if ground_m is not None and np.isfinite(ground_m[[i, j]]).all():
+            ox, oy = float(ground_m[j, 0] - ground_m[i, 0]), float(ground_m[j, 1] - ground_m[i, 1])
+            off, back = (ox, oy), (-ox, -oy)
         a, b = detections[i].id, detections[j].id
         out.append(RelationObservation(a, b, direction, frame, (dx, dy), off))
         out.append(RelationObservation(b, a, direction.opposite, frame, (-dx, -dy), back))
     return tuple(out)
+
+
+def apparent_sides(detections: Sequence[Detection], ring_per_side: float | None) -> np.ndarray:
+    """Each tag's apparent side in px: measured, or for a ringed tag `ring radius / ring_per_side`.
+
+    A refined ring radius is ~10× more precise than a measured tag side (0.1 % against
+    ~1–3 % under blur or compression); all rings of a yard share one size, so the ratio of
+    ring radius to tag side is one number, estimated from the data (`Pipeline`).
+    """
+    sides = []
+    for d in detections:
+        side = d.tag.side_px
+        if d.ring is not None and ring_per_side:
+            from_ring = d.ring.radius_px / ring_per_side
+            if abs(from_ring - side) < RING_SIDE_TOLERANCE * side:  # else: not this yard's ring size
+                side = from_ring
+        sides.append(side)
+    return np.array(sides, np.float64)
+
+
+def ground_positions(detections: Sequence[Detection], width_px: int, height_px: int, tag_size_m: float,
+                     camera: CameraModel, pose: Pose | None, sides_px: np.ndarray | None = None) -> np.ndarray:
+    """Each product's position on its own tag plane relative to the point below the lens, (N, 2) metres.
+
+    Each tag's own plane comes from its apparent side (`georef.tag_plane_offsets_m`), so
+    stacks of different heights keep their true spacing (one frame-wide scale would shrink
+    or stretch offsets between a high and a low stack). Axes: east/north with a heading,
+    else image right/up. NaN where a ray misses its plane.
+    """
+    focal = focal_px_for(camera, width_px)
+    pts = np.array([d.position_px for d in detections], np.float64).reshape(-1, 2)
+    sides = sides_px if sides_px is not None else np.array([d.tag.side_px for d in detections], np.float64)
+    heading = pose.heading_deg if pose is not None and pose.heading_deg is not None else 0.0
+    pitch = (pose.pitch_deg or 0.0) if pose is not None else 0.0
+    roll = (pose.roll_deg or 0.0) if pose is not None else 0.0
+    return tag_plane_offsets_m(pts, sides, tag_size_m, width_px, height_px, focal, heading, pitch, roll)
 
 
 class Pipeline:
@@ -125,6 +169,7 @@ class Pipeline:
         self.decoder = decoder or ZxingDecoder()
         self._policy = compile_id_pattern(self.config.id_pattern)
         self.module_px_hint: float | None = None
+        self.ring_per_side: float | None = None  # running estimate of ring radius / tag side
 
     def process_frame(self, frame: object, pose: Pose | None = None, frame_index: int = 0,
                       t_s: float | None = None) -> FrameResult:
@@ -150,32 +195,41 @@ class Pipeline:
                 accepted.append(code)
         accepted, dupes = _drop_duplicates(accepted)
         rejected.extend(dupes)
-        pyramid = (small, factor) if small is not None else None
+        pyramid = (small, int(factor)) if small is not None and factor == 2 else None
         detections = []
-        exact_sides = []
         for code in accepted:
-            ring = find_ring(gray, _tag(code), cfg.rings, pyramid)
-            if ring is None and cfg.decode.refine:
-                code = refine_code(gray, self.decoder, code)  # the tag centre is the position
-            tag = _tag(code, gray)
-            if not code.pass_name.startswith("downscale") or code.pass_name.endswith("+refine"):
-                exact_sides.append(tag.side_px)
+            tag, exact = _tag(code, gray)
+            ring = find_ring(gray, tag, cfg.rings, pyramid)
+            if ring is None and not exact and cfg.decode.refine and code.pass_name.startswith("downscale"):
+                # The tag centre is the position and sub-pixel corners failed: decode again
+                # at full resolution for its corners.
+                again = refine_code(gray, self.decoder, code)
+                if again is not code:
+                    tag, _ = _tag(again, gray)
             detections.append(Detection(tag, ring, ring.center_px if ring else tag.center_px))
         tags = [d.tag for d in detections]
-        # Metric scale from the tag sides measured at full resolution where there are any.
-        sides = exact_sides or [t.side_px for t in tags]
-        scale = cfg.tag_size_m / median(sides) if cfg.tag_size_m and sides else None
+        scale = cfg.tag_size_m / median(t.side_px for t in tags) if cfg.tag_size_m and tags else None
         tau_px = cfg.tau_m / scale if cfg.tau_m is not None and scale else cfg.tau_px
         heading = pose.heading_deg if pose is not None else None
-        relations = relate(detections, heading, tau_px, scale, cfg.neighbours_k)
-        geo = ()
+        ground = None
+        ratios = [d.ring.radius_px / d.tag.side_px for d in detections if d.ring is not None]
+        if ratios:
+            frame_ratio = float(median(ratios))
+            prior = self.ring_per_side
+            self.ring_per_side = frame_ratio if prior is None else prior + RING_RATIO_GAIN * (frame_ratio - prior)
+        if cfg.tag_size_m and detections:
+            sides = apparent_sides(detections, self.ring_per_side)
+            ground = ground_positions(detections, w, h, cfg.tag_size_m, cfg.camera or CameraModel(), pose, sides)
+        relations = relate(detections, heading, tau_px, ground, cfg.neighbours_k)
+        geo: tuple[GeoFix, ...] = ()
         if pose is not None and cfg.camera is not None and pose.geodetic:
-            fixes = []
-            for d in detections:
-                ll = georeference(d.position_px, w, h, pose, cfg.camera, scale)
-                if ll is not None:
-                    fixes.append(GeoFix(d.id, ll[0], ll[1]))
-            geo = tuple(fixes)
+            if ground is None:  # no tag size: the pose altitude sets the plane
+                fixes = [(d.id, georeference(d.position_px, w, h, pose, cfg.camera, None)) for d in detections]
+            else:
+                assert pose.lat is not None and pose.lon is not None
+                fixes = [(d.id, offset_to_latlon(pose.lat, pose.lon, float(e), float(n)))
+                         for d, (e, n) in zip(detections, ground) if math.isfinite(e) and math.isfinite(n)]
+            geo = tuple(GeoFix(pid, ll[0], ll[1]) for pid, ll in fixes if ll is not None)
         prov = Provenance(frame_index, t_s, pose.sortie if pose else None, pose.waypoint if pose else None)
         result = FrameResult(prov, w, h, tuple(detections), tuple(rejected), relations,
                              "image" if heading is None else "north-up", scale, heading, tau_px, geo,
@@ -188,16 +242,18 @@ class Pipeline:
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
 
 
-def _tag(code: FoundCode, gray: np.ndarray | None = None) -> Tag:
-    """A Tag from decoder corners; with `gray`, the centre comes from sub-pixel finder corners.
+def _tag(code: FoundCode, gray: np.ndarray | None = None) -> tuple[Tag, bool]:
+    """A Tag from decoder corners; with `gray`, from sub-pixel finder-pattern corners.
 
-    `cv2.cornerSubPix` on the three finder-pattern corners (window ≈ 0.8 module) puts the
-    centre within ~0.1 px, against ~1–2 px for the decoder's integer (or downscaled)
-    corners. The side (metric scale) keeps the decoder's corners: the refined ones are
-    pulled inwards by the finder pattern's inner edge.
+    `cv2.cornerSubPix` on the three finder-pattern corners (window ≈ 0.8 module) gives the
+    centre within ~0.1 px and the side within ~0.1 % (it reads ~0.2–0.6 % short, pulled by
+    the finder pattern's inner edge), against ~1–2 px and ~1 % for the decoder's integer
+    (or downscaled) corners. The side sets each tag's distance, hence the metric offsets.
+    Returns the tag and whether the sub-pixel refinement succeeded.
     """
     centre, side = tag_geometry(code.corners_px)
     module = side / code.modules
+    exact = False
     if gray is not None and module >= 2.0:
         tl, tr, _, bl = code.corners_px
         pts = np.array([tl, tr, bl], np.float32).reshape(-1, 1, 2)
@@ -208,7 +264,10 @@ def _tag(code: FoundCode, gray: np.ndarray | None = None) -> Tag:
             ref = cv2.cornerSubPix(gray, pts.copy(), (win, win), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
             if np.all(np.hypot(*(ref - pts.reshape(-1, 2)).T) < 0.75 * module):
                 centre = (float(ref[1, 0] + ref[2, 0]) / 2.0, float(ref[1, 1] + ref[2, 1]) / 2.0)
-    return Tag(code.text, code.corners_px, centre, side, module)
+                refined = 0.5 * float(np.hypot(*(ref[1] - ref[0])) + np.hypot(*(ref[2] - ref[0])))
+                if abs(refined - side) < 0.05 * side:
+                    side, exact = refined, True
+    return Tag(code.text, code.corners_px, centre, side, side / code.modules), exact
 
 
 def _drop_duplicates(codes: list[FoundCode]) -> tuple[list[FoundCode], list[Rejected]]:

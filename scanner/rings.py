@@ -60,14 +60,9 @@ def hough_circles(gray: np.ndarray, config: RingConfig, min_dist: float, r_min: 
     return np.zeros((0, 3), np.float32) if found is None else found[0]
 
 
-def associate(center_px: Point, circles: np.ndarray, threshold_px: float) -> Ring | None:
-    """Algorithm 2: the nearest circle whose centre lies within `threshold_px`, else None."""
-    ranked = candidates(center_px, circles, threshold_px)
-    return ranked[0] if ranked else None
-
-
 def candidates(center_px: Point, circles: np.ndarray, threshold_px: float) -> list[Ring]:
-    """Circles whose centre lies within `threshold_px` of `center_px`, nearest first."""
+    """Algorithm 2's association: circles whose centre lies within `threshold_px` of the tag
+    centre `center_px`, nearest first (the first that verifies is the tag's ring)."""
     if len(circles) == 0:
         return []
     d = np.hypot(circles[:, 0] - center_px[0], circles[:, 1] - center_px[1])
@@ -94,34 +89,39 @@ def _profiles(gray: np.ndarray, cx: float, cy: float, radii: np.ndarray, rays: i
 
 
 def _ray_minima(prof: np.ndarray, radii: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """Per ray, the sub-sample radius of the darkest interior sample; (rows, radii) or None."""
+    """Per ray, the centre of its dark stroke: the darkness-weighted mean radius below the
+    ray's mid-grey (robust to flat-bottomed wide strokes). (rows, radii) or None.
+
+    Rays whose darkest sample lies on the window's edge (no stroke inside) are dropped.
+    """
     n = prof.shape[1]
     k = prof.argmin(axis=1)
     rows = ((k > 0) & (k < n - 1)).nonzero()[0]
     if len(rows) < 0.7 * prof.shape[0]:
         return None
-    kk = k[rows]
-    a, b, c = prof[rows, kk - 1], prof[rows, kk], prof[rows, kk + 1]
-    if float(prof[rows].mean() - b.mean()) < MIN_RING_CONTRAST:
+    p = prof[rows]
+    lo, hi = p.min(axis=1, keepdims=True), p.max(axis=1, keepdims=True)
+    if float(np.mean(hi - lo)) < MIN_RING_CONTRAST:
         return None
-    denom = a - 2 * b + c
-    frac = np.clip(0.5 * (a - c) / np.where(np.abs(denom) > 1e-6, denom, np.inf), -1.0, 1.0)
-    return rows, (radii[kk] + step * frac).astype(np.float64)
+    w = np.maximum(0.5 * (lo + hi) - p, 0.0)
+    return rows, (w @ radii.astype(np.float64)) / np.maximum(w.sum(axis=1), 1e-9)
 
 
 def _fit_circle(px: np.ndarray, py: np.ndarray) -> tuple[float, float, float] | None:
-    """Kåsa fit x² + y² = 2ax + 2by + c by its normal equations (centred for conditioning)."""
-    mx, my = float(px.mean()), float(py.mean())
+    """Kåsa fit x² + y² = 2ax + 2by + c, solved in closed form about the centroid."""
+    n = len(px)
+    mx, my = float(px.sum()) / n, float(py.sum()) / n
     u, v = px - mx, py - my
     z = u * u + v * v
     suu, svv, suv = float(u @ u), float(v @ v), float(u @ v)
-    normal = np.array([[4 * suu, 4 * suv, 0.0], [4 * suv, 4 * svv, 0.0], [0.0, 0.0, float(len(u))]])
-    rhs = np.array([2 * float(u @ z), 2 * float(v @ z), float(z.sum())])
-    try:
-        a0, b0, cc = np.linalg.solve(normal, rhs)
-    except np.linalg.LinAlgError:
+    suz, svz = float(u @ z), float(v @ z)
+    det = suu * svv - suv * suv
+    if det <= 1e-12:
         return None
-    return float(a0 + mx), float(b0 + my), math.sqrt(max(float(cc + a0 * a0 + b0 * b0), 0.0))
+    a0 = 0.5 * (suz * svv - svz * suv) / det
+    b0 = 0.5 * (svz * suu - suz * suv) / det
+    r2 = float(z.sum()) / n + a0 * a0 + b0 * b0
+    return a0 + mx, b0 + my, math.sqrt(max(r2, 0.0))
 
 
 def refine_ring(gray: np.ndarray, center_px: Point, r_lo_px: float, r_hi_px: float, narrow_px: float,
@@ -142,7 +142,7 @@ def refine_ring(gray: np.ndarray, center_px: Point, r_lo_px: float, r_hi_px: flo
         return None
     mean = _profiles(gray, cx, cy, radii, rays).mean(axis=0)
     k0 = int(mean.argmin())
-    if float(np.median(mean)) - float(mean[k0]) < MIN_RING_CONTRAST:
+    if float(mean.mean()) - float(mean[k0]) < MIN_RING_CONTRAST:
         return None  # no radius is dark on (nearly) every ray: clutter, not a ring
     r0 = float(radii[k0])
     narrow = narrow_px
@@ -159,7 +159,10 @@ def refine_ring(gray: np.ndarray, center_px: Point, r_lo_px: float, r_hi_px: flo
         fit = _fit_circle(px, py)
         if fit is None:
             return None
+        moved = math.hypot(fit[0] - cx, fit[1] - cy) + abs(fit[2] - r0)
         cx, cy, r0 = fit
+        if moved < 0.25:  # already centred: a second pass would change nothing
+            break
         narrow = max(2.0, 0.6 * narrow)
     rms = float(np.sqrt(np.mean((np.hypot(px - cx, py - cy) - r0) ** 2)))
     if rms > max(0.75, MAX_RING_RMS_NARROW * narrow_px) or not r_lo_px <= r0 <= r_hi_px:
@@ -224,7 +227,10 @@ def find_ring(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(),
     gh, gw = gray.shape[:2]
     fx0, fy0 = max(0, int(cx - half)), max(0, int(cy - half))
     fregion = gray[fy0:min(gh, int(cy + half) + 1), fx0:min(gw, int(cx + half) + 1)]
-    ranked = candidates(tag.center_px, full, assoc)
+    # Hough's centres are quantised to a work pixel and pulled by clutter (bar stripes), so
+    # it only has to place a circle within twice the association threshold; Algorithm 2's
+    # threshold then applies to the refined, verified ring.
+    ranked = candidates(tag.center_px, full, 2.0 * assoc)
     if not ranked:
         return None
     # A ring lies outside the symbol (corners at 0.71 sides) and within the paper's radius

@@ -20,11 +20,18 @@ class DaemonCounters:
     frames_corrupt: int = 0
     frames_failed: int = 0
     frames_skipped_ground: int = 0
+    frames_skipped_turning: int = 0
     frames_with_tags: int = 0
     detections: int = 0
     last_latency_ms: float | None = None
     max_latency_ms: float = 0.0
     last_process_ms: float | None = None
+
+    @property
+    def frames_read_total(self) -> int:
+        """Frames taken off the queue: processed, skipped or corrupt."""
+        return (self.frames_processed + self.frames_skipped_ground + self.frames_skipped_turning
+                + self.frames_corrupt + self.frames_failed)
 
 
 @dataclass(frozen=True)
@@ -68,6 +75,7 @@ def format_status(view: StatusView) -> str:
     if view.mode:
         mission += f" {view.mode}"
     return (f"{view.fps:4.1f} fps | {c.frames_processed} done, {c.frames_dropped} dropped, "
-            f"{c.frames_corrupt} corrupt, {c.frames_skipped_ground} on ground | lat {latency} | "
+            f"{c.frames_corrupt} corrupt, {c.frames_skipped_ground} on ground, {c.frames_skipped_turning} turning | "
+            f"lat {latency} | "
             f"{view.products} products, {view.relations} relations | {mission} | "
             f"video {view.video}, mavlink {view.mavlink}, upload {view.upload}")

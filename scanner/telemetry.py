@@ -16,7 +16,10 @@ What is tracked, and from which message:
   idempotent here).
 * GLOBAL_POSITION_INT — lat/lon (1e-7 deg), altitude AMSL and above home (mm), heading
   ``hdg`` (cdeg, 65535 = unknown).
-* ATTITUDE — roll, pitch, yaw (rad); yaw gives the heading when ``hdg`` is unknown.
+* ATTITUDE — roll, pitch, yaw (rad); yaw gives the heading when ``hdg`` is unknown. The yaw
+  rate is measured between consecutive ATTITUDE messages on the receiver's clock (not
+  ``yawspeed``, which runs on vehicle time and so scales with a simulator's speed factor):
+  it is what turns a camera-to-telemetry delay into a heading error.
 
 A frame's waypoint is the mission item the vehicle is flying towards when the frame was taken
 (MISSION_CURRENT): the frame lies on the leg that ends at that item.
@@ -58,6 +61,8 @@ PX4_AUTO_SUB_MODES = {
 LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 # Below this height above home, with no EXTENDED_SYS_STATE, the vehicle counts as on the ground.
 GROUND_REL_ALT_M = 0.5
+EARTH_RADIUS_M = 6_371_008.8
+MIN_YAW_RATE_DT_S = 0.05  # ATTITUDE samples closer than this are not differenced (receive jitter)
 
 
 def decode_px4_mode(custom_mode: int) -> str:
@@ -95,6 +100,14 @@ class MissionState:
     heading_deg: float | None = None
     roll_deg: float | None = None
     pitch_deg: float | None = None
+    yaw_deg: float | None = None
+    yaw_t_s: float | None = None
+    yaw_rate_deg_s: float = 0.0
+    ref_lat_deg: float | None = None  # the position sample velocities are measured from
+    ref_lon_deg: float | None = None
+    ref_t_s: float | None = None
+    v_east_m_s: float = 0.0  # ground velocity on the receiver's clock
+    v_north_m_s: float = 0.0
 
     @property
     def has_position(self) -> bool:
@@ -143,13 +156,35 @@ def apply_message(state: MissionState, msg: dict[str, Any], t_s: float) -> Missi
     if kind == "GLOBAL_POSITION_INT":
         hdg = int(msg.get("hdg", 0xFFFF))
         heading = hdg / 100.0 if hdg != 0xFFFF else state.heading_deg
-        return replace(state, t_s=t_s, lat_deg=msg["lat"] / 1e7, lon_deg=msg["lon"] / 1e7,
+        lat, lon = msg["lat"] / 1e7, msg["lon"] / 1e7
+        ref = (state.ref_lat_deg, state.ref_lon_deg, state.ref_t_s)
+        ve, vn = state.v_east_m_s, state.v_north_m_s
+        if state.ref_t_s is None or state.ref_lat_deg is None or state.ref_lon_deg is None:
+            ref = (lat, lon, t_s)
+        elif t_s - state.ref_t_s >= MIN_YAW_RATE_DT_S:
+            dt = t_s - state.ref_t_s
+            ve = math.radians(lon - state.ref_lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat)) / dt
+            vn = math.radians(lat - state.ref_lat_deg) * EARTH_RADIUS_M / dt
+            ref = (lat, lon, t_s)
+        return replace(state, t_s=t_s, lat_deg=lat, lon_deg=lon,
                        alt_m=msg["alt"] / 1000.0, rel_alt_m=msg["relative_alt"] / 1000.0,
-                       heading_deg=heading)
+                       heading_deg=heading, ref_lat_deg=ref[0], ref_lon_deg=ref[1], ref_t_s=ref[2],
+                       v_east_m_s=ve, v_north_m_s=vn)
     if kind == "ATTITUDE":
         yaw_deg = math.degrees(float(msg["yaw"])) % 360.0
+        rate = state.yaw_rate_deg_s
+        yaw_t = state.yaw_t_s
+        if state.yaw_deg is None or state.yaw_t_s is None:
+            yaw_t = t_s
+        elif t_s - state.yaw_t_s >= MIN_YAW_RATE_DT_S:
+            rate = ((yaw_deg - state.yaw_deg + 180.0) % 360.0 - 180.0) / (t_s - state.yaw_t_s)
+            yaw_t = t_s
+        else:
+            yaw_deg = state.yaw_deg  # too close in time to measure a rate: keep the reference sample
         return replace(state, t_s=t_s, roll_deg=math.degrees(float(msg["roll"])),
-                       pitch_deg=math.degrees(float(msg["pitch"])), heading_deg=yaw_deg)
+                       pitch_deg=math.degrees(float(msg["pitch"])),
+                       heading_deg=math.degrees(float(msg["yaw"])) % 360.0,
+                       yaw_deg=yaw_deg, yaw_t_s=yaw_t, yaw_rate_deg_s=rate)
     return state
 
 
@@ -259,3 +294,49 @@ class FlightLogIndex:
         if mapping is None or not 0 <= seq < len(mapping):
             return None
         return mapping[seq]
+
+
+class LatencyEstimator:
+    """The delay between a frame's exposure and its arrival, learnt from the products themselves.
+
+    A product's geodetic fix from a frame matched to the pose at (read time − L_a) is displaced
+    from the product by v · (L − L_a), v being the ground velocity and L the true delay. So
+    x + v · L_a = P + v · L: within each product, (fix + v · L_a) regressed on v has slope L.
+    Pooled over products (sums of centred cross-products, O(1) memory per product), lanes flown
+    in opposite directions make the slope observable. `estimate` is None until the velocity
+    spread is large enough (`min_spread_m2_s2`), then clamped to [0, `max_s`].
+    """
+
+    def __init__(self, min_spread_m2_s2: float = 200.0, max_s: float = 2.0) -> None:
+        self.min_spread_m2_s2 = min_spread_m2_s2
+        self.max_s = max_s
+        self._sums: dict[str, list[float]] = {}
+
+    def add(self, product_id: str, east_m: float, north_m: float, v_east_m_s: float, v_north_m_s: float,
+            applied_s: float) -> None:
+        """One fix of `product_id` at local (east_m, north_m), computed with delay `applied_s`."""
+        xe, xn = east_m + v_east_m_s * applied_s, north_m + v_north_m_s * applied_s
+        s = self._sums.setdefault(product_id, [0.0] * 7)
+        s[0] += 1.0
+        s[1] += v_east_m_s
+        s[2] += v_north_m_s
+        s[3] += xe
+        s[4] += xn
+        s[5] += v_east_m_s * v_east_m_s + v_north_m_s * v_north_m_s
+        s[6] += v_east_m_s * xe + v_north_m_s * xn
+
+    def spread(self) -> tuple[float, float]:
+        """(Σ centred v·x, Σ centred |v|²) over products."""
+        sxv = svv = 0.0
+        for n, sve, svn, sxe, sxn, sv2, svx in self._sums.values():
+            if n < 2:
+                continue
+            sxv += svx - (sve * sxe + svn * sxn) / n
+            svv += sv2 - (sve * sve + svn * svn) / n
+        return sxv, svv
+
+    def estimate(self) -> float | None:
+        sxv, svv = self.spread()
+        if svv < self.min_spread_m2_s2:
+            return None
+        return min(self.max_s, max(0.0, sxv / svv))

@@ -19,7 +19,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from .errors import BadTwin
 from .georef import latlon_to_offset, offset_to_latlon
-from .graph import (PHI_MAX, RECIPROCITY_PENALTY, TRUST_CONSTANTS, VERIFY_BELOW, Running, TrustGraph,
+from .graph import (PHI_MAX, RECIPROCITY_PENALTY, TRUST_CONSTANTS, VERIFY_BELOW, TrustGraph,
                     WaypointKey)
 from .layout import SIGMA_FLOOR_M, GeoAnchor, Layout, OffsetMeasurement, solve_layout
 from .model import Direction, Provenance

@@ -58,7 +58,7 @@ class DemoConfig:
     condition: str = "indoor"
     seed: int = 0
     speed_factor: float | None = None
-    max_fps: float = 6.0
+    max_fps: float = 8.0
     battery_wh: float | None = None
     timeout_s: float = 1800.0
     extra_plan_args: tuple[str, ...] = ()

@@ -258,7 +258,7 @@ def evaluate(twin: dict[str, Any], scenario: Scenario, tau_m: float | None = Non
     return Evaluation(
         label=label or scenario.preset or f"{len(truth)} products",
         products=len(truth), detected=len(detected), unknown_ids=unknown, positioned=len(errors),
-        accuracy_pct=pct(int((errs <= margin_m).sum()), len(detected)) if len(detected) else None,
+        accuracy_pct=pct(int((errs <= margin_m).sum()), len(detected)) if len(errs) else None,
         median_error_cm=cm(errs, 50), p95_error_cm=cm(errs, 95),
         georeferenced=len(abs_errors), abs_median_error_cm=cm(abs_errs, 50), abs_p95_error_cm=cm(abs_errs, 95),
         abs_within_margin_pct=pct(int((abs_errs <= margin_m).sum()), len(abs_errs)),

@@ -45,11 +45,6 @@ def heading_deg(dx: float, dy: float) -> float:
     return math.degrees(math.atan2(dx, dy)) % 360.0
 
 
-def track_duration_s(track: Track, speed_m_s: float) -> float:
-    seg = np.diff(track.xy_m, axis=0)
-    return float(np.hypot(seg[:, 0], seg[:, 1]).sum()) / speed_m_s
-
-
 def sample_poses(tracks: Sequence[Track], speed_m_s: float, fps: float) -> Iterator[TimedPose]:
     """Poses at t = k / fps along the tracks flown back to back at `speed_m_s`."""
     if speed_m_s <= 0 or fps <= 0:
@@ -80,13 +75,13 @@ def sample_poses(tracks: Sequence[Track], speed_m_s: float, fps: float) -> Itera
         t0 += total_s
 
 
-def pose_from_wgs84(scenario: Scenario, lat: float, lon: float, alt_m: float, heading: float,
+def pose_from_wgs84(scenario: Scenario, lat: float, lon: float, alt_m: float, heading_deg: float,
                     roll_deg: float = 0.0, pitch_deg: float = 0.0) -> Pose:
     """A pose given in WGS84 (deg) and above-ground altitude, in the scenario's local frame."""
     from sitl.scenario_io import frame_of
 
     x, y = frame_of(scenario).to_local(lon, lat)
-    return Pose(float(x), float(y), float(alt_m), float(heading) % 360.0, float(roll_deg), float(pitch_deg))
+    return Pose(float(x), float(y), float(alt_m), float(heading_deg) % 360.0, float(roll_deg), float(pitch_deg))
 
 
 def pose_to_wgs84(scenario: Scenario, pose: Pose) -> tuple[float, float]:

@@ -47,6 +47,7 @@ SHIFT = 4  # sub-pixel bits for OpenCV drawing
 ONE = 1 << SHIFT
 LABEL_LIFT_M = 0.002
 MIN_ALTITUDE_M = 0.5
+SHADOW_REACH_M = 3.0  # stacks farther apart than this do not shade each other
 STACK_CLEARANCE_M = 0.3
 
 
@@ -170,6 +171,7 @@ class Renderer:
         self._radius = np.array([math.hypot(p.length_m, p.width_m) / 2 for p in self.products])
         self._looks = [_look(p) for p in self.products]
         self._labels: dict[tuple, TagImage] = {}
+        self._taller_neighbours = self._neighbours(SHADOW_REACH_M)
 
     # ------------------------------------------------------------------ public
     def render(self, pose: Pose, cond: Condition = PRESETS["indoor"], frame_index: int = 0,
@@ -278,6 +280,39 @@ class Renderer:
         return cv2.resize(ground, (cam.image_w_px, cam.image_h_px), interpolation=cv2.INTER_LINEAR)
 
     # ------------------------------------------------------------------ stacks
+    def _neighbours(self, reach_m: float) -> list[np.ndarray]:
+        """For each stack, the taller stacks whose footprints lie within `reach_m` of it."""
+        d = np.hypot(*(self._centres[:, None, :] - self._centres[None, :, :]).transpose(2, 0, 1))
+        near = d <= reach_m + self._radius[:, None] + self._radius[None, :]
+        taller = self._heights[None, :] > self._heights[:, None] + 0.02
+        return [np.flatnonzero(row) for row in near & taller]
+
+    def _shade_top(self, img: np.ndarray, pose: Pose, cond: Condition, k: int) -> None:
+        """Darken the parts of stack k's top that taller neighbours shade from the sun."""
+        s = sun_vector(cond)
+        shift = -s[:2] / max(s[2], 0.05)
+        h = float(self._heights[k])
+        top = self._corners[k].astype(np.float32)
+        h_img, w_img = img.shape[:2]
+        for j in self._taller_neighbours[k]:
+            rise = float(self._heights[j]) - h
+            pts = np.concatenate([self._corners[j], self._corners[j] + rise * shift]).astype(np.float32)
+            area, overlap = cv2.intersectConvexConvex(cv2.convexHull(pts), top)
+            if area <= 1e-6 or overlap is None:
+                continue
+            uv, depth = project_points(self.camera, pose, np.column_stack([overlap[:, 0, :], np.full(len(overlap), h)]))
+            if (depth <= 0).any():
+                continue
+            x0, y0 = np.maximum(np.floor(uv.min(0)).astype(int), 0)
+            x1, y1 = np.minimum(np.ceil(uv.max(0)).astype(int) + 1, (w_img, h_img))
+            if x1 <= x0 or y1 <= y0:
+                continue
+            mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            cv2.fillConvexPoly(mask, np.round((uv - (x0, y0)) * ONE).astype(np.int32), 255, cv2.LINE_AA, SHIFT)
+            roi = img[y0:y1, x0:x1]
+            dark = cv2.convertScaleAbs(roi, alpha=1.0 - cond.shadow_strength)
+            cv2.copyTo(dark, mask, roi)
+
     def _spec_mask_buffer(self) -> np.ndarray:
         return np.full((self.camera.image_h_px // 4, self.camera.image_w_px // 4), 50, np.uint8)
 
@@ -308,6 +343,8 @@ class Renderer:
             cv2.fillConvexPoly(spec, np.round((uv[4:] + 0.5) / 4 * ONE - ONE / 2).astype(np.int32), 200,
                                cv2.LINE_8, SHIFT)
         self._draw_label(img, pose, cond, p, top_light, spec)
+        if cond.has_sun and cond.shadow_strength > 0:
+            self._shade_top(img, pose, cond, k)
 
     def _draw_bars(self, img: np.ndarray, pose: Pose, p: Product, h: float, look: _Look, light: float,
                    resolved: bool) -> None:
@@ -499,9 +536,3 @@ def _rain_field(density: float, w: int, h: int, seed: int) -> np.ndarray:
                  cv2.LINE_AA)
     field = cv2.GaussianBlur(field, (0, 0), 1.2 * max(scale, 0.5))
     return cv2.cvtColor(field, cv2.COLOR_GRAY2BGR)
-
-
-def render_frame(scenario: Scenario, pose: Pose, cond: Condition = PRESETS["indoor"],
-                 camera: CameraModel = CameraModel(), frame_index: int = 0, speed_m_s: float = 5.0) -> np.ndarray:
-    """One frame; builds a throw-away `Renderer` (use a `Renderer` for many frames)."""
-    return Renderer(scenario, camera).render(pose, cond, frame_index, speed_m_s)

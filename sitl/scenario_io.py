@@ -15,6 +15,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from shapely.geometry.base import BaseGeometry
+
 from planner.frame import LocalFrame
 from sitl.errors import ScenarioError
 from sitl.scenario import ENVIRONMENTS, Product, RingSpec, Scenario, TagSpec
@@ -23,7 +25,7 @@ SCHEMA_ID = "yardscan.scenario/1"
 MAX_SCENARIO_BYTES = 64 * 1024 * 1024
 
 
-def load_free_area(path: str | os.PathLike[str]):
+def load_free_area(path: str | os.PathLike[str]) -> tuple[BaseGeometry, LocalFrame]:
     """(free area in local metres, LocalFrame) of a yard GeoJSON, via the planner's reader."""
     from planner.errors import YardError
     from planner.geojson_io import load_yard

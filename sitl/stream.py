@@ -23,6 +23,7 @@ import contextlib
 import logging
 import math
 import os
+import socket
 import time
 from dataclasses import dataclass, field
 
@@ -40,6 +41,7 @@ log = logging.getLogger(__name__)
 BOUNDARY = "yardscanframe"
 REQUEST_TIMEOUT_S = 5.0
 SEND_TIMEOUT_S = 5.0
+SEND_BUFFER_BYTES = 256 * 1024
 
 
 @dataclass(frozen=True)
@@ -140,6 +142,7 @@ class CameraStream:
                 img = self.renderer.render(pose, self.cond, frame_index=index,
                                            speed_m_s=self.telemetry.speed_m_s, compress=False)
             except Exception as exc:  # a pose the camera cannot show (on the ground, tilted)
+                log.debug("frame %d not rendered: %s", index, exc)
                 img = placeholder_frame(self.cfg.camera, f"no image: {exc}")
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         if not ok:
@@ -238,6 +241,10 @@ class CameraStream:
         queue: asyncio.Queue[tuple[int, bytes]] = asyncio.Queue(maxsize=1)
         self.clients.add(queue)
         peer = writer.get_extra_info("peername")
+        sock = writer.get_extra_info("socket")
+        if sock is not None:  # a small send buffer keeps a slow reader's frames fresh, not queued
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
         log.info("stream client %s connected", peer)
         try:
             writer.write((f"HTTP/1.0 200 OK\r\nContent-Type: multipart/x-mixed-replace; boundary={BOUNDARY}\r\n"

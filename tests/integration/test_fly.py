@@ -6,18 +6,16 @@ The test yard is 80 × 60 m; a 5 Wh pack (reserve 25 %) makes it a 3-sortie plan
 
 from __future__ import annotations
 
-import asyncio
 import time
 
 import pytest
 
 from planner.flight_state import load_state
-from planner.plan_io import read_plan
 from sitl.vehicle import SimVehicle
 from tests.conftest import free_udp_port
 from tests.integration.conftest import (
-    assert_no_sortie_twice, events, fly, kill, plan_dir, sim_config, start_fly, track_coverage,
-    wait_for_event, finish,
+    assert_no_sortie_twice, events, finish, fly, kill, plan_dir, sim_config, start_fly,
+    track_coverage, wait_for_event,
 )
 
 pytestmark = pytest.mark.slow
@@ -69,8 +67,11 @@ async def test_drain_scale_1_5_returns_early_and_replans_the_rest(tmp_path, port
     assert flown > len(plan.sorties)
     for e in events(outdir, "landing"):
         assert e["battery"] > 0.05, "a sortie landed on its last few percent"
+    used = sum(e["energy_used_wh"] for e in events(outdir, "landing"))
     print(f"\ndrain ×1.5: {flown} sorties (plan {len(plan.sorties)}), coverage {coverage:.4f}, "
-          f"energy scale {rtls[0]['energy_scale']}")
+          f"energy {used:.2f} Wh used vs {plan.energy_wh:.2f} Wh planned, energy scale at the "
+          f"first early return {rtls[0]['energy_scale']}, at landings "
+          f"{[e['energy_scale'] for e in events(outdir, 'landing')]}")
 
 
 async def test_sigkill_mid_sortie_then_restart_completes_without_reflying(tmp_path, port):
@@ -117,6 +118,27 @@ async def test_a_10_s_link_cut_mid_sortie_is_survived(tmp_path, port):
     print(f"\nlink cut: coverage {coverage:.4f}")
 
 
+async def test_a_link_cut_outlasting_the_sortie_is_survived(tmp_path, port):
+    # At 40× a 10 s cut is 400 simulated seconds: PX4 finishes sortie 1 and lands unwatched.
+    outdir, plan = plan_dir(tmp_path, 5.0)
+    async with SimVehicle(sim_config(plan, port)) as sim:
+        proc = await start_fly(outdir, port)
+        await wait_for_event(outdir, lambda e: e["event"] == "item_reached" and e["seq"] >= 4)
+        sim.suspend_link(10.0, clock="wall")
+        await wait_for_event(outdir, lambda e: e["event"] == "link" and e["up"] is True,
+                             timeout_s=30.0)
+        assert not sim.state.armed and sim.state.landed, "sortie 1 ended during the cut"
+        result = await finish(proc)
+        assert result.returncode == 0, result.stderr
+        coverage = _assert_complete(outdir, plan, sim)
+    assert any(e["sortie"] == 1 and e["inferred"] for e in events(outdir, "item_reached"))
+    landings = events(outdir, "landing")
+    assert [e["complete"] for e in landings] == [True, True, True]
+    assert not events(outdir, "replan")
+    assert_no_sortie_twice(outdir)
+    print(f"\nlink cut over a whole sortie: coverage {coverage:.4f}")
+
+
 async def test_unreachable_vehicle_exits_3_within_the_timeout(tmp_path):
     outdir, _ = plan_dir(tmp_path, 5.0)
     port = free_udp_port()
@@ -146,7 +168,7 @@ async def test_first_waypoint_beyond_mis_dist_1wp_gets_transit_waypoints(tmp_pat
             await gcs.set_param_float("MIS_DIST_1WP", 25.0)
             assert await gcs.get_param_float("MIS_DIST_1WP") == 25.0
         result = await fly(outdir, port)
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         coverage = _assert_complete(outdir, plan, sim)
     assert "beyond MIS_DIST_1WP" in result.stderr
     start = events(outdir, "sortie_start")[0]
@@ -169,10 +191,3 @@ async def test_dry_run_uploads_downloads_and_compares_without_arming(tmp_path, p
         assert f"read back and identical (= sortie-0{k}.plan)" in result.stderr
     assert not (outdir / "flight-state.json").exists()
 
-
-def test_plan_read_back_is_the_plan_flown(tmp_path):
-    # The executor flies what read_plan gives; the route indices it logs must be the plan's.
-    outdir, plan = plan_dir(tmp_path, 5.0)
-    again = read_plan(outdir / "plan.json")
-    assert [w.route_index for w in again.route.waypoints] == list(range(len(again.route)))
-    assert [s.route_start for s in again.sorties] == [s.route_start for s in plan.sorties]

@@ -15,7 +15,6 @@ from planner.fly import (
     observed_scale, remainder_route, return_energy_wh, scaled_model, track_energy,
 )
 from planner.mission import sortie_mission_items, waypoint_for_seq
-from planner.model import Route
 from planner.sorties import route_of, split_route
 from tests.planner.fly_fixtures import small_plan
 

@@ -154,3 +154,11 @@ async def test_a_sortie_killed_before_take_off_is_flown_from_its_start(tmp_path)
     starts = [e for e in read_flight_log(tmp_path / "flight-log.jsonl")
               if e["event"] == "sortie_start"]
     assert [e["sortie"] for e in starts] == [1]
+
+
+async def test_a_vehicle_that_never_gets_ready_ends_the_wait_with_its_reason(tmp_path):
+    vehicle = FakeVehicle(small_plan())
+    vehicle._status = dataclasses.replace(vehicle._status, global_position_ok=False)
+    with pytest.raises(VehicleError, match="not been ready .*no global position"):
+        await _flight(tmp_path, vehicle, not_ready_timeout_s=0.05).run()
+    assert vehicle.uploads == 0

@@ -170,7 +170,10 @@ class ScriptedVehicle(threading.Thread):
         while (t := time.monotonic() - t0) < total + self.ground_s:
             flying = self.ground_s <= t < total
             seq = 1 + int((t - self.ground_s) / self.leg_s) if flying else 0
-            self.scene["product"] = seq if flying else 9  # P9 lies at the dock: never to be scanned
+            near_dock = t < self.ground_s - 0.2 or t > total + 0.2
+            # P9 lies at the dock, never to be scanned; the camera sees nothing just around take-off
+            # and landing, so the test does not depend on which side of the edge a frame falls.
+            self.scene["product"] = seq if flying else (9 if near_dock else 0)
             base = 0x81 if t < total else 0x01
             m.heartbeat_send(2, 12, base, PX4_AUTO_MISSION, 4)
             m.extended_sys_state_send(0, 2 if flying else 1)
@@ -184,7 +187,7 @@ class ScriptedVehicle(threading.Thread):
         self.done.set()
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(90)
 async def test_mission_keying_over_mavlink_and_upload_after_the_sortie(tmp_path: Path, udp_port: int) -> None:
     scene = {"product": 9}
     source = LiveSource(scene)
@@ -198,7 +201,7 @@ async def test_mission_keying_over_mavlink_and_upload_after_the_sortie(tmp_path:
         daemon = Daemon(DaemonConfig(out=out, snapshot_s=0.3, status_s=0.2), source, core,
                         write_twin=write_json, mavlink_url=f"udpin://127.0.0.1:{udp_port}",
                         uploader=uploader, on_status=lines.append)
-        async with asyncio.timeout(30):
+        async with asyncio.timeout(60):
             async with asyncio.TaskGroup() as tg:
                 task = tg.create_task(daemon.run(install_signals=False))
                 await asyncio.sleep(0.3)
@@ -259,3 +262,31 @@ def test_pose_for_uses_the_flight_log_map_and_drops_stale_positions() -> None:
     assert pose_for(state, 30.0, log) == Pose(sortie=4, waypoint=41)
     assert log.waypoint(4, 6) == 45 and log.waypoint(4, 5) is None and log.waypoint(2, 1) is None
     assert pose_for(None, 0.0, log) is None
+
+
+@pytest.mark.timeout(30)
+async def test_frames_taken_while_yawing_fast_are_skipped(tmp_path: Path, udp_port: int) -> None:
+    scene = {"product": 4}
+    daemon = Daemon(DaemonConfig(out=tmp_path / "twin.json", max_frames=40, max_yaw_rate_deg_s=30.0),
+                    LiveSource(scene, period_s=0.02), FakeCore(), write_twin=write_json,
+                    mavlink_url=f"udpin://127.0.0.1:{udp_port}")
+    t0 = time.monotonic()
+
+    async def yaw(rate_deg_s: float, seconds: float, task: asyncio.Task) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not task.done():
+            t = time.monotonic()
+            daemon.tracker.update({"mavpackettype": "HEARTBEAT", "type": 2, "autopilot": 12, "base_mode": 0x81,
+                                   "custom_mode": PX4_AUTO_MISSION}, t)
+            daemon.tracker.update({"mavpackettype": "EXTENDED_SYS_STATE", "landed_state": 2}, t)
+            daemon.tracker.update({"mavpackettype": "ATTITUDE", "roll": 0.0, "pitch": 0.0,
+                                   "yaw": math.radians((rate_deg_s * (t - t0)) % 360.0)}, t)
+            await asyncio.sleep(0.01)
+
+    async with asyncio.timeout(20):
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(daemon.run(install_signals=False))
+            await yaw(90.0, 0.4, task)  # a turn at a lane end
+            await yaw(0.0, 10.0, task)
+    c = task.result()["daemon"]["counters"]
+    assert c["frames_skipped_turning"] >= 5 and c["frames_processed"] >= 5

@@ -124,3 +124,17 @@ def test_pyzbar_missing_gives_clear_error(monkeypatch: pytest.MonkeyPatch) -> No
     monkeypatch.setitem(sys.modules, "pyzbar", None)
     with pytest.raises(DecoderUnavailable, match="libzbar0"):
         PyzbarDecoder()
+
+
+@pytest.mark.parametrize("circles,threshold,expected", [
+    ([], 10.0, []),
+    ([(105, 100, 30)], 10.0, [(105, 100)]),              # within
+    ([(111, 100, 30)], 10.0, []),                        # outside
+    ([(108, 100, 30), (101, 101, 40)], 10.0, [(101, 101), (108, 100)]),  # nearest first
+    ([(100, 110, 30)], 10.0, [(100, 110)]),              # boundary counts
+])
+def test_algorithm_2_association(circles, threshold, expected) -> None:
+    from scanner.rings import candidates
+
+    arr = np.array(circles, np.float32).reshape(-1, 3)
+    assert [r.center_px for r in candidates((100.0, 100.0), arr, threshold)] == expected

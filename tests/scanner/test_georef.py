@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from planner.camera import CameraModel
@@ -47,3 +48,35 @@ def test_georeference_uses_tag_scale_and_frame_size() -> None:
     e, n = latlon_to_offset(47.0, 8.0, lat, lon)
     assert (e, n) == pytest.approx((1.0, 0.0), abs=1e-6)
     assert georeference((0, 0), 1920, 1080, Pose(heading_deg=0.0), CAM, 0.005) is None
+
+
+def _project(points_ned: np.ndarray, heading: float, pitch: float, roll: float, f: float, w: int, h: int):
+    """Independent pinhole projection of NED points (camera at the origin) to pixels and depths."""
+    from scanner.georef import _rotation_ned
+
+    body = points_ned @ _rotation_ned(heading, pitch, roll)  # rows: R^T p
+    fwd, right, down = body[:, 0], body[:, 1], body[:, 2]
+    return np.column_stack([w / 2 + f * right / down, h / 2 - f * fwd / down]), down
+
+
+@pytest.mark.parametrize("heading,pitch,roll", [(0, 0, 0), (90, 0, 5), (270, -3, 2), (33, 4, -4)])
+def test_tag_planes_recover_positions_under_tilt(heading, pitch, roll) -> None:
+    """Tags on stacks of different heights, camera tilted: sides → planes → true offsets."""
+    from scanner.georef import tag_plane_offsets_m
+
+    rng = np.random.default_rng(1)
+    n = 12
+    east, north = rng.uniform(-4, 4, n), rng.uniform(-2, 2, n)
+    below_m = 8.0 - rng.uniform(0.3, 1.5, n)  # lens-to-tag-plane vertical distance
+    f, w, h, size = CAM.focal_px, 3840, 2160, 0.2
+    centre_px, _ = _project(np.column_stack([north, east, below_m]), heading, pitch, roll, f, w, h)
+    # The apparent side: the square root of the projected area of the horizontal tag.
+    sides = []
+    for i in range(n):
+        c = np.array([[north[i] + dn, east[i] + de, below_m[i]] for dn, de in
+                      [(size / 2, -size / 2), (size / 2, size / 2), (-size / 2, size / 2), (-size / 2, -size / 2)]])
+        px, _ = _project(c, heading, pitch, roll, f, w, h)
+        x, y = px[:, 0], px[:, 1]
+        sides.append(math.sqrt(0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))))
+    got = tag_plane_offsets_m(centre_px, np.array(sides), size, w, h, f, heading, pitch, roll)
+    assert np.allclose(got[:, 0], east, atol=2e-3) and np.allclose(got[:, 1], north, atol=2e-3)

@@ -77,3 +77,25 @@ def test_provenance_and_hint(scene) -> None:
     assert r.scale_m_px is None and all(x.offset_m is None for x in r.relations)
     assert p.module_px_hint == pytest.approx(5.0, rel=0.02)
     assert r.ms > 0
+
+
+def test_ring_radius_sets_the_apparent_side() -> None:
+    from scanner.model import Detection, Ring, Tag
+    from scanner.pipeline import apparent_sides
+
+    def det(side, ring):
+        return Detection(Tag("A", ((0, 0),) * 4, (0.0, 0.0), side, side / 21), ring, (0.0, 0.0))
+
+    dets = [det(100.0, Ring((0, 0), 95.0)), det(100.0, None), det(100.0, Ring((0, 0), 120.0))]
+    # ratio 0.9: 95/0.9 = 105.6 is 5.6 % off the measured side, so it is not trusted
+    assert apparent_sides(dets, 0.9).tolist() == [100.0, 100.0, 100.0]
+    assert apparent_sides(dets, 0.93).tolist() == pytest.approx([95.0 / 0.93, 100.0, 100.0])
+    assert apparent_sides(dets, None).tolist() == [100.0, 100.0, 100.0]
+
+
+def test_ring_ratio_is_estimated_from_the_frames(scene) -> None:
+    img, drawn = scene
+    p = Pipeline(PipelineConfig(tag_size_m=0.2))
+    p.process_frame(img)
+    # synth rings: radius 1.05 sides; sub-pixel sides read ~0.6 % short
+    assert p.ring_per_side == pytest.approx(1.05 / 0.994, abs=0.01)

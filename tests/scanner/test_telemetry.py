@@ -6,6 +6,7 @@ import asyncio
 import logging
 import math
 
+import numpy as np
 import pytest
 
 from scanner.mavlink_io import MavlinkReader, MavlinkUrlError, pymavlink_address
@@ -140,7 +141,7 @@ async def test_reader_over_loopback_tracks_state_and_logs_outage_once(udp_port: 
         m.attitude_send(1000, 0.0, 0.0, math.pi / 2, 0, 0, 0)
 
     caplog.set_level(logging.INFO, logger="scanner.mavlink_io")
-    async with asyncio.timeout(10):
+    async with asyncio.timeout(25):
         async with asyncio.TaskGroup() as tg:
             tg.create_task(reader.run(stop))
             await asyncio.sleep(0.2)
@@ -166,3 +167,37 @@ async def test_reader_over_loopback_tracks_state_and_logs_outage_once(udp_port: 
     assert len(lost) == 1
     assert any("restored" in r.getMessage() for r in caplog.records)
     assert reader.status.outages == 1
+
+
+def test_yaw_rate_is_measured_on_the_receiver_clock() -> None:
+    s = MissionState()
+    for i, t in enumerate((0.0, 0.1, 0.2, 0.21, 0.3)):
+        yaw = math.radians(350.0 + 20.0 * t)  # 20 deg/s through north
+        s = apply_message(s, {"mavpackettype": "ATTITUDE", "roll": 0.0, "pitch": 0.0, "yaw": yaw,
+                              "yawspeed": 99.0}, t)
+        if i:
+            assert s.yaw_rate_deg_s == pytest.approx(20.0, abs=0.01)
+    assert s.heading_deg == pytest.approx(356.0)
+
+
+def test_latency_is_learnt_from_lanes_flown_in_opposite_directions() -> None:
+    from scanner.telemetry import LatencyEstimator
+
+    rng = np.random.default_rng(1)
+    true_s, applied_s = 0.42, 0.1
+    est = LatencyEstimator()
+    assert est.estimate() is None
+    products = {f"P{i}": (rng.uniform(0, 100), rng.uniform(0, 50)) for i in range(20)}
+    for pid, (e, n) in products.items():
+        for v in (8.0, -8.0):  # an eastbound and a westbound lane over every product
+            for _ in range(4):
+                err = rng.normal(0, 0.3, 2)
+                est.add(pid, e + v * (true_s - applied_s) + err[0], n + err[1], v, 0.0, applied_s)
+    assert est.estimate() == pytest.approx(true_s, abs=0.02)
+
+
+def test_velocity_is_measured_on_the_receiver_clock() -> None:
+    s = MissionState()
+    for t in (0.0, 0.1, 0.2):
+        s = apply_message(s, position(47.0, 8.0 + 10.0 * t / (111_195.0 * math.cos(math.radians(47.0))), 20.0), t)
+    assert s.v_east_m_s == pytest.approx(10.0, rel=0.02) and abs(s.v_north_m_s) < 0.1

@@ -127,3 +127,13 @@ def test_cli_eval_writes_json_and_markdown(tmp_path: Path, scenario, capsys) -> 
     assert main(["eval", str(tpath), str(spath)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "products" in err[0]
+
+
+def test_a_twin_without_positions_has_no_accuracy(scenario) -> None:
+    twin = truth_twin(scenario)
+    for p in twin["products"]:
+        p["position"] = None
+    e = evaluate(twin, scenario)
+    assert e.detected == 40 and e.positioned == 0 and e.accuracy_pct is None
+    assert e.relation_accuracy_pct == 100.0
+    assert "| 40 | 40 | – |" in to_markdown([e])

@@ -139,3 +139,26 @@ def test_conditions_are_deterministic_and_named() -> None:
     assert condition("rain", 3) == condition("rain", 3)
     with pytest.raises(ScenarioError, match="unknown condition"):
         condition("fog")
+
+
+def test_a_taller_stack_shades_its_lower_neighbours_top() -> None:
+    from sitl.conditions import Condition
+    from sitl.scenario import Product, Scenario
+
+    def stack(pid: str, y_m: float, height_m: float) -> Product:
+        return Product(pid, 2.0, y_m, 0.0, y_m, 90.0, 6.0, 1.2, height_m, 0.0, False)
+
+    low, tall = stack("SB-000001", 1.7, 0.4), stack("SB-000002", 0.0, 1.5)  # tall one 0.5 m south
+    scenario = Scenario((low, tall), "indoor", 0)
+    sun = Condition(name="low sun", sun_azimuth_deg=180.0, sun_elevation_deg=30.0, shadow_strength=0.6,
+                    noise_sigma_dn=0.0)
+    r = Renderer(scenario, CAM)
+    pose = Pose(-1.5, 1.7, 5.0, 0.0)  # over the low stack, away from its tag
+    img = gray(r.render(pose, sun))
+    no_shadow = Condition(name="no shadow", sun_azimuth_deg=180.0, sun_elevation_deg=30.0, noise_sigma_dn=0.0)
+    lit = gray(r.render(pose, no_shadow))
+    # The shadow reaches 1.1 m × cot(30°) − 0.5 m ≈ 1.4 m onto the 1.2 m wide low top: all of it.
+    for y_m in (1.25, 2.25):  # near its south and its north edge
+        u, v = project_points(CAM, pose, np.array([[-1.5, y_m, 0.4]]))[0][0]
+        patch = (slice(int(v) - 3, int(v) + 4), slice(int(u) - 3, int(u) + 4))
+        assert img[patch].mean() < 0.6 * lit[patch].mean()
