@@ -129,7 +129,7 @@ def summary(plan: Plan, outdir: Path | None = None) -> str:
         f"{len(plan.yard.obstacles)} obstacle(s)",
         f"dock         lat {lat:.6f}, lon {lon:.6f} ({dock})",
         f"altitude     {plan.altitude_m:.1f} m (readable up to {plan.readable_altitude_m:.1f} m), "
-        f"footprint {fw:.1f} x {fh:.1f} m",
+        f"footprint {fw:.1f} x {fh:.1f} m at the stack tops",
         f"spacing      {plan.spacing_m:.2f} m",
         f"angle        {plan.angle_deg:.1f} deg",
         f"swaths       {plan.swath_count}",

@@ -2,7 +2,7 @@
 
 The nadir camera's long image side lies across the track, so flying a leg a → b sweeps the
 rectangle from a − h/2 to b + h/2 along the track and ±w/2 across it, where (w, h) is the
-ground footprint at the sweep altitude. Coverage is the union of these rectangles over the
+footprint on the stack-top plane (where the tags lie) at the sweep altitude. Coverage is the union of these rectangles over the
 sweep legs (transit legs are not counted) intersected with the free area, divided by the
 free area.
 

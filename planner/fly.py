@@ -436,6 +436,7 @@ class _SortieRun:
     vehicle_step_s: float = 0.0  # vehicle time between two looks at the telemetry
     started_at_s: float = 0.0  # wall time the mission was started (0: resumed, trust all)
     seen_mission: bool = False  # mission mode seen airborne in this sortie
+    pending_reached: list[int] = dataclasses.field(default_factory=list)  # not yet confirmed
     consumed_wh: float = 0.0  # what the battery counter says this sortie used
     prev_consumed_wh: float | None = None
     last_vehicle_time_s: float | None = None
@@ -642,6 +643,7 @@ class Flight:
             self._save(fs.restart_active(self.state))
             raise
         self._save(fs.set_phase(self.state, "armed"))
+        self.vehicle.take_reached()  # whatever is queued belongs to an earlier mission
         try:
             await self.vehicle.start_mission()
         except VehicleError:
@@ -772,12 +774,24 @@ class Flight:
             and st.mission_total in (None, len(run.items))
 
     def _take_progress(self, run: _SortieRun, st: VehicleStatus) -> None:
+        """Turn MISSION_ITEM_REACHED and MISSION_CURRENT into reached waypoints."""
         assert self.state is not None and self.state.active is not None
-        seqs = self.vehicle.take_reached()
-        if st.flight_mode == "mission" and self.state.active.phase == "flying" \
-                and self._current_is_ours(run, st):
+        ours = self._current_is_ours(run, st)
+        # PX4 repeats the last MISSION_ITEM_REACHED for a while, so one of the previous
+        # sortie's can still arrive: a seq counts only once MISSION_CURRENT of this mission
+        # has got that far. (An autopilot without MISSION_CURRENT is taken at its word.)
+        run.pending_reached = [q for q in run.pending_reached + self.vehicle.take_reached()
+                               if q > run.last_seq]
+        if st.mission_seq is None:
+            seqs, run.pending_reached = run.pending_reached, []
+        elif ours:
+            seqs = [q for q in run.pending_reached if q <= st.mission_seq]
+            run.pending_reached = [q for q in run.pending_reached if q > st.mission_seq]
+        else:
+            seqs = []
+        if st.flight_mode == "mission" and self.state.active.phase == "flying" and ours:
             seqs.append(st.mission_seq - 1)  # type: ignore[operator]  # all before it is done
-        for seq in fresh_reached(run.last_seq, seqs):
+        for seq in fresh_reached(run.last_seq, sorted(seqs)):
             if seq >= len(run.items):
                 continue
             first_new = run.last_seq + 1

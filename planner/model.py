@@ -205,8 +205,11 @@ class Plan:
 
     @property
     def footprint_m(self) -> tuple[float, float]:
-        """Ground footprint (across-track width, along-track height) at the sweep altitude."""
-        return self.camera.footprint_m(self.altitude_m)
+        """Footprint (across-track width, along-track height) on the stack-top plane, where the tags lie.
+
+        Lane spacing and coverage use this one, not the wider footprint on the ground.
+        """
+        return self.camera.footprint_m(self.altitude_m - self.tag.height_m)
 
     @property
     def flyable_area(self) -> Area:

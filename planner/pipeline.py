@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+import shapely
 
 from planner.camera import MIN_PX_PER_MODULE, CameraModel, px_per_module, readable_altitude_m
 from planner.coverage import coverage_ratio, repair_swaths, sweep_legs
@@ -69,7 +70,9 @@ def plan_yard(yard: Yard, options: PlanOptions = PlanOptions(), progress: Progre
     if ppm < MIN_PX_PER_MODULE - 1e-9:
         warnings.append(f"at {altitude:.1f} m tags show {ppm:.1f} px per module (< {MIN_PX_PER_MODULE:g}): "
                         f"they may be unreadable; the readable altitude is {readable:.1f} m")
-    fw, fh = o.camera.footprint_m(altitude)
+    # Lanes are spaced by what the camera sees at the stack tops, where the tags are: the ground
+    # footprint is wider and would leave the tags far less side overlap than asked for.
+    fw, fh = o.camera.footprint_m(altitude - o.tag.height_m)
     spacing = fw * (1.0 - o.side_overlap)
     if yard.free_area_m2 < fw * fh:
         raise YardError(f"the yard's free area ({yard.free_area_m2:.1f} m²) is smaller than one camera "
@@ -171,9 +174,12 @@ def _best_sweep(flyable: Area, dock_xy: tuple[float, float], spacing: float, edg
         best_count, _ = sweep_stats(edges, angles[order[0]], spacing, edge_offset)
         size = o.routed_angles if o.routed_angles is not None else _shortlist_size(best_count)
         shortlist = _distinct([angles[i] for i in order], size)
-        radial = _radial_bearing(flyable, dock_xy)
-        if radial is not None and all(min(abs(radial - b), 180 - abs(radial - b)) >= 3.0 for b in shortlist):
-            shortlist.append(radial)
+        # The proxy score misses detours around holes and repair swaths, so the directions a
+        # person would try first are always routed in full: towards the dock, and along the
+        # sides of the yard's minimum rotated rectangle.
+        for bearing in (_radial_bearing(flyable, dock_xy), *_axis_bearings(flyable)):
+            if bearing is not None and all(min(abs(bearing - b), 180 - abs(bearing - b)) >= 0.5 for b in shortlist):
+                shortlist.append(bearing)
     best, failure = None, None
     for k, a in enumerate(shortlist):
         swaths = generate_swaths(flyable, a, spacing, edge_offset, edges)
@@ -209,6 +215,15 @@ def _radial_bearing(area: Area, dock_xy: tuple[float, float]) -> float | None:
     if math.hypot(dx, dy) < 1e-6:
         return None
     return round(math.degrees(math.atan2(dx, dy)) % 180.0, 6)
+
+
+def _axis_bearings(area: Area) -> tuple[float, ...]:
+    """Bearings in [0, 180) of the two sides of the area's minimum rotated rectangle."""
+    ring = np.asarray(shapely.oriented_envelope(area).exterior.coords) if area.area > 0 else np.empty((0, 2))
+    if len(ring) < 3:
+        return ()
+    d = np.diff(ring[:3], axis=0)
+    return tuple(round(math.degrees(math.atan2(x, y)) % 180.0, 6) for x, y in d)
 
 
 def _distinct(angles: list[float], k: int, min_sep_deg: float = 3.0) -> list[float]:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from mavsdk import logging as mavsdk_logging
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
@@ -368,6 +368,10 @@ async def connect_vehicle(url: str, timeout_s: float) -> AsyncIterator[MavsdkVeh
         system = await mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
             raise VehicleUnreachable(f"no autopilot answered on {url} within {timeout_s:g} s")
+        autopilot = await system.autopilot_type()
+        if autopilot != Autopilot.PX4:
+            # The executor relies on PX4's modes, MIS_DIST_1WP and RTL; say so, but try.
+            log.warning("the autopilot on %s reports itself as %s, not PX4", url, autopilot.name)
         vehicle = MavsdkVehicle(system)
         try:
             async with asyncio.TaskGroup() as tg:

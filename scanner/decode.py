@@ -6,9 +6,10 @@ Strategy (measured on 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 1. Decode a 2× downscaled grey copy (~4 ms instead of ~35 ms at full resolution). Measured
    on 10 composed 4K frames of 20 tags at random rotations, the downscaled pass alone finds
    200/200 at 6 px/module, 198/200 at 5 and 5.5, 187/200 at 4.5 and 188/200 at 4, so the
-   pipeline uses it only while the previous frame's smallest module was ≥ 6 px. Between 5
+   pipeline uses it only while the previous frame's smallest module was ≥ 6 px. Between 4.5
    and 6 px/module it decodes a 1.5× (bilinear) copy instead: 160/160 at 5 px/module,
-   158/160 at 4, in ~10 ms against ~32 ms at full resolution.
+   200/200 at 4.5, but 198/200 at 4 (so not below 4.5), in ~10 ms against ~32 ms at full
+   resolution.
 2. Refine hits on a full-resolution view around them: decode the small region again for
    exact corners (a view, not a copy, of the frame). The pipeline does this only for tags
    without a ring, since a ring's centre is the product's position (Algorithm 2).
@@ -33,7 +34,7 @@ from .errors import DecoderUnavailable
 from .model import Point, RawCode
 
 MIN_MODULE_PX_FOR_DOWNSCALE = 5.8  # 6 px/module nominal, less the decoder's ~3 % side error
-MIN_MODULE_PX_FOR_THIRD = 4.75  # 1.5× downscale from 5 px/module nominal
+MIN_MODULE_PX_FOR_THIRD = 4.4  # 1.5× downscale from 4.5 px/module nominal
 FULL_RES_WIDTH_PX = 2560  # frames narrower than this are decoded at full resolution
 QR_MODULES_V1 = 21
 

@@ -76,10 +76,16 @@ class LinkStatus:
 
 
 def import_mavutil() -> Any:
-    """pymavlink's mavutil with the MAVLink 2 dialects (PX4 sends v2 frames and v2-only fields)."""
+    """pymavlink's mavutil with the MAVLink 2 dialects (PX4 sends v2 frames and v2-only fields).
+
+    mavutil picks its dialect when first imported; if some other module imported it before
+    ``MAVLINK20`` was set, switch it to the v2 build of the same dialect (it also reads v1).
+    """
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
+    if not str(getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2")).startswith("2"):
+        mavutil.set_dialect(mavutil.current_dialect)
     return mavutil
 
 

@@ -1,10 +1,15 @@
 """Per-frame pipeline (Algorithm 1, one iteration): frame + optional pose → `FrameResult`.
 
-grey once → decode (`decode.find_tags`) → validate payloads → rings and Algorithm 2
-(`rings.find_ring`) → metric scale from the tag size → Algorithm 3 on neighbouring pairs,
-north-up when the heading is known → georeference when the pose and camera allow.
-The frame is never copied beyond the grey conversion and one 2× downscale; every region
-is a view.
+grey once → decode (`decode.find_tags`) → validate payloads → sub-pixel tag corners →
+rings and Algorithm 2 (`rings.find_ring`) → each tag's own plane from its apparent size
+(`georef.tag_plane_offsets_m`) → Algorithm 3 on neighbouring pairs, north-up when the
+heading is known, with metric offsets → georeference when the pose and camera allow.
+The frame is never copied beyond the grey conversion and one downscaled copy; every
+region is a view.
+
+A `Pipeline` keeps two numbers across frames: the smallest module size of the last frame
+with tags (it picks the next frame's decode scale) and a running estimate of ring radius
+over tag side (ringed tags then take their apparent size from the ring).
 """
 
 from __future__ import annotations

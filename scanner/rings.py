@@ -3,10 +3,11 @@
 The paper's HoughCircles parameters are the defaults (dp 1.2, minDist 20 px, param1 50,
 param2 30, radius 15–50 px), but the pixel lengths are taken to hold for a tag whose side
 is `reference_side_px` (30 px) and are scaled by the actual tag side, so that they hold
-at any altitude: the ring search covers radii of 0.5–1.67 tag sides, and a circle is
-associated with a tag when its centre lies within `assoc_sides` (0.25) tag sides of the
-tag's centre. Running only on a region of interest avoids the thousands of false circles
-(and ~27 s) of a full-frame 4K transform.
+at any altitude: the ring search covers radii of 0.5–1.67 tag sides. A Hough circle within
+twice `assoc_sides` of the tag admits a sub-pixel search and verification
+(`refine_ring`); Algorithm 2 then associates the verified ring whose centre lies within
+`assoc_sides` (0.25) tag sides of the tag's centre. Running only on a region of interest
+avoids the thousands of false circles (and ~27 s) of a full-frame 4K transform.
 """
 
 from __future__ import annotations
@@ -213,7 +214,8 @@ def find_ring(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(),
     # cannot lie inside a readable symbol.
     if small.base is not None or small is src:
         small = small.copy()
-    quad = np.array([[((x + 0.5) / f - 0.5 - x0 + 0.5) * sq * f - 0.5, ((y + 0.5) / f - 0.5 - y0 + 0.5) * sq * f - 0.5]
+    # Full-resolution x ↔ work pixel c: c = (x − x0·f + ½)·sq − ½ (pixel centres at integers).
+    quad = np.array([[(x - x0 * f + 0.5) * sq - 0.5, (y - y0 * f + 0.5) * sq - 0.5]
                      for x, y in _shrunk(tag.corners_px, 0.92)], np.float32)
     cv2.fillConvexPoly(small, np.round(quad * 16).astype(np.int32), int(small.max()), cv2.LINE_8, 4)
     min_dist, r_min, r_max_s, _ = config.scaled(tag.side_px * sq)

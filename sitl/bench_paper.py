@@ -168,7 +168,8 @@ def write_results(rows: list[Row], path: Path, command_line: str) -> str:
     if rows:
         text.append(f"{total_frames} frames in {sum(r.wall_s for r in rows):.0f} s; scanner core "
                     f"{sum(r.ms_per_frame * r.frames for r in rows) / max(1, total_frames):.1f} ms per 4K frame "
-                    "(mean, including rendering-free pipeline time only).")
+                    "(mean; pipeline and graph update, rendering excluded). Each preset is rendered under the "
+                    "condition preset of its name (`indoor` or `outdoor`).")
     body = "\n".join(text) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

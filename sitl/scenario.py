@@ -115,14 +115,24 @@ class LayoutSpec:
             raise ScenarioError(f"ring share must lie in [0, 1], got {self.ring_share}")
         if self.stacks_per_block < 1:
             raise ScenarioError("stacks_per_block must be at least 1")
-        if self.gap_m < 2 * self.jitter_m + 0.05 or self.end_gap_m < 2 * self.jitter_m + 0.05:
-            raise ScenarioError("gaps must exceed twice the placement jitter")
+        if self.min_gap_m < 0.05:
+            raise ScenarioError("gaps must exceed the worst-case placement jitter by 5 cm")
         inner_m = self.ring.radius_m - self.ring.width_m / 2
         if inner_m < self.tag.size_m * math.sqrt(0.5) + self.tag.module_m:
             raise ScenarioError(f"a ring of radius {self.ring.radius_m} m cuts into the {self.tag.size_m} m tag")
         half_label = max(self.tag.label_m * math.sqrt(0.5), self.ring.label_radius_m)
         if 2 * half_label > self.stack_width_m:
             raise ScenarioError("the tag label does not fit on the stack's top face")
+
+    @property
+    def min_gap_m(self) -> float:
+        """The smallest gap two neighbouring stacks can end up with after jitter.
+
+        Each stack may shift by `jitter_m` and turn by `yaw_jitter_deg`, which swings its
+        ends sideways by half its length times the sine of that angle.
+        """
+        swing_m = self.stack_length_m / 2 * math.sin(math.radians(self.yaw_jitter_deg))
+        return min(self.gap_m, self.end_gap_m) - 2 * (self.jitter_m + swing_m)
 
 
 @dataclass(frozen=True)

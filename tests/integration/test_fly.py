@@ -37,7 +37,7 @@ async def test_three_sorties_with_recharges_cover_the_yard(tmp_path, port):
     assert len(plan.sorties) == 3
     async with SimVehicle(sim_config(plan, port)) as sim:
         result = await fly(outdir, port)
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         coverage = _assert_complete(outdir, plan, sim)
     assert "flight complete" in result.stdout
     starts = events(outdir, "sortie_start")
@@ -58,7 +58,7 @@ async def test_drain_scale_1_5_returns_early_and_replans_the_rest(tmp_path, port
     outdir, plan = plan_dir(tmp_path, 5.0)
     async with SimVehicle(sim_config(plan, port, drain_scale=1.5)) as sim:
         result = await fly(outdir, port)
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         coverage = _assert_complete(outdir, plan, sim)
     rtls = events(outdir, "rtl")
     assert rtls and all(e["reason"] == "low_battery" for e in rtls)
@@ -84,7 +84,7 @@ async def test_sigkill_mid_sortie_then_restart_completes_without_reflying(tmp_pa
         await proc.wait()
         assert sim.state.armed, "the vehicle should still be flying sortie 2"
         result = await fly(outdir, port)
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         coverage = _assert_complete(outdir, plan, sim)
     assert_no_sortie_twice(outdir)
     resume = events(outdir, "resume")
@@ -110,7 +110,7 @@ async def test_a_10_s_link_cut_mid_sortie_is_survived(tmp_path, port):
         assert time.monotonic() - t_cut >= 9.5
         assert sim.state.armed, "the cut should end before the sortie does"
         result = await finish(proc)
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         coverage = _assert_complete(outdir, plan, sim)
     assert not events(outdir, "replan") and len(events(outdir, "sortie_start")) == 1
     assert any(e.get("inferred") for e in events(outdir, "item_reached")), \
@@ -129,7 +129,7 @@ async def test_a_link_cut_outlasting_the_sortie_is_survived(tmp_path, port):
                              timeout_s=30.0)
         assert not sim.state.armed and sim.state.landed, "sortie 1 ended during the cut"
         result = await finish(proc)
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         coverage = _assert_complete(outdir, plan, sim)
     assert any(e["sortie"] == 1 and e["inferred"] for e in events(outdir, "item_reached"))
     landings = events(outdir, "landing")
@@ -182,7 +182,7 @@ async def test_dry_run_uploads_downloads_and_compares_without_arming(tmp_path, p
     outdir, plan = plan_dir(tmp_path, 5.0, all_outputs=True)
     async with SimVehicle(sim_config(plan, port)) as sim:
         result = await fly(outdir, port, "--dry-run")
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         assert not any(p.armed for p in sim.track)
         assert sim.state.mission_count == len(plan.sorties[-1].waypoints) + 3
     assert "dry run: 3 sorties uploaded, read back and identical" in result.stdout

@@ -52,7 +52,7 @@ async def test_sigint_once_finishes_the_sortie_twice_returns_now(tmp_path, port)
         assert events(outdir, "rtl")[-1]["reason"] == "operator"
 
         rest = await fly(outdir, port)
-        assert rest.returncode == 0, rest.stderr
+        assert rest.returncode == 0, f"{rest.stderr}\n{sim.state}"
         assert load_state(state_path).finished
         coverage = track_coverage(plan, sim.track)
     assert coverage >= 0.995
@@ -71,7 +71,7 @@ async def test_restart_after_an_unwatched_landing_does_not_refly(tmp_path, port)
         await sim.wait_until(lambda s: s.mission_finished and s.landed and not s.armed,
                              timeout_s=30.0)
         result = await fly(outdir, port)
-        assert result.returncode == 0, result.stderr
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
         coverage = track_coverage(plan, sim.track)
     assert coverage >= 0.995
     assert_no_sortie_twice(outdir)

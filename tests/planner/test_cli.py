@@ -52,7 +52,7 @@ def test_every_option_is_honoured(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert plan.camera.hfov_deg == 60 and plan.battery.capacity_wh == 40 and plan.battery.reserve == 0.3
     assert plan.speed_m_s == 4 and plan.energy.hover_w == 120 and plan.overlap_m == 3 and plan.margin_m == 1.5
     assert plan.corner_s == 0.5
-    assert plan.spacing_m == pytest.approx(plan.camera.footprint_m(9)[0] * 0.6)
+    assert plan.spacing_m == pytest.approx(plan.camera.footprint_m(9 - 1.0)[0] * 0.6)
     assert "no dock given" in capsys.readouterr().err
 
 

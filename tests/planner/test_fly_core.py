@@ -175,3 +175,29 @@ def test_return_energy_follows_px4_rtl():
                                  + vertical_energy_wh(model, -40.0))
     assert return_energy_wh(scaled_model(model, 1.5), 100.0, 7.0, 30.0, 5.0) == \
         pytest.approx(1.5 * low)
+
+
+def test_remainders_never_skip_route_waypoints_or_swath_metres():
+    # Every sortie of the plan, stopped halfway along every leg: the remainder holds every
+    # unreached route waypoint in order, and on a sweep leg it starts no later than the stop
+    # point minus the overlap.
+    plan = small_plan()
+    route = plan.route
+    for sortie in plan.sorties:
+        wps = sortie.waypoints
+        for j in range(len(wps) - 1):
+            a, b = wps[j], wps[j + 1]
+            stop = ((a.x_m + b.x_m) / 2, (a.y_m + b.y_m) / 2)
+            rest = remainder_route(route, sortie, j, stop, plan.overlap_m)
+            unreached = [w.route_index for w in wps[j + 1:] if w.route_index is not None]
+            if not unreached:
+                assert rest is None
+                continue
+            kept = [w.route_index for w in rest.waypoints if w.route_index is not None]
+            assert kept == list(range(unreached[0], len(route))), (sortie.index, j)
+            if a.swath is not None and a.swath == b.swath:
+                start = rest.waypoints[0]
+                along = math.hypot(start.x_m - a.x_m, start.y_m - a.y_m)
+                half = math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) / 2
+                assert start.swath == a.swath
+                assert along == pytest.approx(max(half - plan.overlap_m, 0.0), abs=1e-6)

@@ -162,3 +162,23 @@ async def test_a_vehicle_that_never_gets_ready_ends_the_wait_with_its_reason(tmp
     with pytest.raises(VehicleError, match="not been ready .*no global position"):
         await _flight(tmp_path, vehicle, not_ready_timeout_s=0.05).run()
     assert vehicle.uploads == 0
+
+
+def test_a_stale_item_reached_from_the_previous_sortie_does_not_count(tmp_path):
+    from planner.fly import _SortieRun
+
+    plan = small_plan()
+    vehicle = FakeVehicle(plan)
+    flight = _flight(tmp_path, vehicle)
+    flight.state = fs.set_phase(fs.start_sortie(
+        fs.initial_state("plan-id", plan.route, plan.sorties), "fp", 0.0, 1.0), "flying")
+    items, seq_map = flight._mission_for(flight.state.active.sortie)
+    run = _SortieRun(items=items, seq_map=seq_map, started_at_s=1.0)
+    queued = [16, 16]  # PX4 repeating the last item of the sortie before
+    vehicle.take_reached = lambda: [queued.pop()] if queued else []
+    st = dataclasses.replace(vehicle.status(), flight_mode="mission", mission_seq=4,
+                             mission_total=len(items), mission_current_at_s=time.monotonic())
+    flight._take_progress(run, st)
+    assert run.last_seq == 3  # from MISSION_CURRENT = 4, not from the stale 16
+    assert run.pending_reached == [16]
+    assert flight.state.active.last_reached == 1

@@ -6,8 +6,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import math
-import os
 import signal
 import subprocess
 import sys

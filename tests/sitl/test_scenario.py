@@ -49,7 +49,7 @@ def check_invariants(area: shapely.Geometry, scenario, spec: LayoutSpec) -> None
         for j in tree.query(fp):
             if j != i:
                 assert fp.intersection(footprints[j]).area < 1e-9, "stacks overlap"
-                assert fp.distance(footprints[j]) > 0.2, "stacks touch"
+                assert fp.distance(footprints[j]) >= spec.min_gap_m - 1e-9 > 0, "stacks touch"
     ids = [p.id for p in scenario.products]
     assert len(set(ids)) == len(ids)
     assert all(ID_RE.match(i) for i in ids)
