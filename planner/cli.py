@@ -21,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from planner import cli_fly
 from planner.camera import DEFAULT_HFOV_DEG, CameraModel
 from planner.energy import EnergyModel
 from planner.errors import (InfeasiblePlan, ParameterError, PlanFileError, PlannerError, VehicleUnreachable,
@@ -47,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details to stderr")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_plan_command(sub)
+    cli_fly.add_parser(sub)
     return parser
 
 

@@ -57,7 +57,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true",
                    help="upload, download and compare every sortie; do not arm")
     # `planner.cli` dispatches on `handler`; `run` is the name the brief promised.
-    p.set_defaults(run=run, handler=run)
+    p.set_defaults(handler=run)
     return p
 
 
@@ -146,26 +146,6 @@ def _hms(seconds: float) -> str:
     return f"{h}:{m:02d}:{sec:02d}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    """`python -m planner.cli_fly OUTDIR …`: the subcommand on its own, with `planner.cli`'s
-    error handling, for use before (and besides) its wiring into `yard-plan`."""
-    import logging
-
-    from planner.cli import exit_code
-    from planner.errors import PlannerError
-
-    parser = argparse.ArgumentParser(prog="yard-plan")
-    add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["fly", *(sys.argv[1:] if argv is None else argv)])
-    logging.basicConfig(level=logging.WARNING, format="yard-plan: %(levelname)s: %(message)s",
-                        stream=sys.stderr)
-    try:
-        return run(args)
-    except PlannerError as exc:
-        print(f"yard-plan: error: {exc}", file=sys.stderr)
-        return exit_code(exc)
-
-
 class TqdmProgress:
     """One tqdm bar on stderr: waypoints of the sortie in the air, or the charge."""
 
@@ -216,6 +196,3 @@ class TqdmProgress:
             self._bar = None
             self._key = None
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -31,9 +31,11 @@ edges with each other and must also hold for merged twins:
 * conflict: if several directions are recorded for the same A→B (only after merging),
   each keeps φ scaled by its share of the sightings.
 
-Node trust is the sighting-weighted mean of the effective trust of the node's relations
-(0 for a product that was never seen with a neighbour); a product below VERIFY_BELOW
-(2.5) is flagged "verify".
+Node trust is the sighting-weighted mean of the effective trust of the node's relations.
+A product never seen with a neighbour has no relation evidence; if it has geodetic fixes,
+they count as sightings under the confirmation rule (every 5 cm of their spread beyond
+the first 5 cm as one contradiction, `scanner.twin.geo_trust`), else its trust is 0. A
+product below VERIFY_BELOW (2.5) is flagged "verify".
 """
 
 from __future__ import annotations

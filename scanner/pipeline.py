@@ -104,23 +104,29 @@ def neighbour_pairs(points: np.ndarray, k: int) -> list[tuple[int, int]]:
 
 
 def relate(detections: Sequence[Detection], heading_deg: float | None, tau_px: float,
-           ground_m: np.ndarray | None, k: int) -> tuple[RelationObservation, ...]:
+           ground_m: np.ndarray | None, k: int, scale_m_px: float | None = None) -> tuple[RelationObservation, ...]:
     """Algorithm 3 on neighbouring pairs, both ways; north-up when `heading_deg` is known.
 
-    `ground_m` holds each detection's metric position in layout axes (from `ground_positions`);
-    a pair's `offset_m` is their difference, None without it.
+    With metric positions (`ground_m`, from `ground_positions`) and the frame's scale, Δ is
+    the metric offset expressed in pixels at that scale (x east, y south): free of the
+    parallax between stacks of different heights, which in raw pixel offsets reaches tens
+    of pixels at the image edges. Without them, Δ is the pixel offset, rotated north-up.
+    A pair's `offset_m` is the difference of the metric positions (None without them).
     """
     frame: FrameKind = "image" if heading_deg is None else "north-up"
     pts = np.array([d.position_px for d in detections], dtype=np.float64).reshape(-1, 2)
     out = []
     for i, j in neighbour_pairs(pts, k):
         dx, dy = float(pts[j, 0] - pts[i, 0]), float(pts[j, 1] - pts[i, 1])
-        cx, cy = (dx, dy) if heading_deg is None else rotate_north_up(dx, dy, heading_deg)
-        direction = classify(cx, cy, tau_px)
         off = back = None
         if ground_m is not None and np.isfinite(ground_m[[i, j]]).all():
             ox, oy = float(ground_m[j, 0] - ground_m[i, 0]), float(ground_m[j, 1] - ground_m[i, 1])
             off, back = (ox, oy), (-ox, -oy)
+        if off is not None and scale_m_px:
+            cx, cy = off[0] / scale_m_px, -off[1] / scale_m_px
+        else:
+            cx, cy = (dx, dy) if heading_deg is None else rotate_north_up(dx, dy, heading_deg)
+        direction = classify(cx, cy, tau_px)
         a, b = detections[i].id, detections[j].id
         out.append(RelationObservation(a, b, direction, frame, (dx, dy), off))
         out.append(RelationObservation(b, a, direction.opposite, frame, (-dx, -dy), back))
@@ -225,7 +231,7 @@ class Pipeline:
         if cfg.tag_size_m and detections:
             sides = apparent_sides(detections, self.ring_per_side)
             ground = ground_positions(detections, w, h, cfg.tag_size_m, cfg.camera or CameraModel(), pose, sides)
-        relations = relate(detections, heading, tau_px, ground, cfg.neighbours_k)
+        relations = relate(detections, heading, tau_px, ground, cfg.neighbours_k, scale)
         geo: tuple[GeoFix, ...] = ()
         if pose is not None and cfg.camera is not None and pose.geodetic:
             if ground is None:  # no tag size: the pose altitude sets the plane

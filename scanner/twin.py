@@ -19,13 +19,14 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from .errors import BadTwin
 from .georef import latlon_to_offset, offset_to_latlon
-from .graph import (PHI_MAX, RECIPROCITY_PENALTY, TRUST_CONSTANTS, VERIFY_BELOW, TrustGraph,
-                    WaypointKey)
+from .graph import (GAIN, PENALTY_CONTRADICT, PHI_INIT, PHI_MAX, RECIPROCITY_PENALTY, TRUST_CONSTANTS, VERIFY_BELOW,
+                    TrustGraph, WaypointKey)
 from .layout import SIGMA_FLOOR_M, GeoAnchor, Layout, OffsetMeasurement, solve_layout
 from .model import Direction, Provenance
 
 SCHEMA = "yardscan.twin/1"
 GEO_SIGMA_FLOOR_M = 0.05
+GEO_SPREAD_STEP_M = 0.05
 Twin = dict[str, Any]
 
 
@@ -151,6 +152,24 @@ def _frame_of(relations: Sequence[Mapping[str, Any]]) -> str:
     return "mixed"
 
 
+def geo_trust(geo: Mapping[str, Any] | None) -> float:
+    """Trust of a product seen with no neighbour, from its geodetic fixes (0 without any).
+
+    The fixes count as sightings under the confirmation rule (2.0, 3.2, 3.92, …); every
+    GEO_SPREAD_STEP_M of spread beyond the first counts as one outright contradiction.
+    """
+    if not geo or not geo.get("observations"):
+        return 0.0
+    phi = PHI_INIT
+    for _ in range(int(geo["observations"]) - 1):
+        phi += GAIN * (PHI_MAX - phi)
+        if PHI_MAX - phi < 1e-3:
+            break
+    spread = float(geo.get("spread_m") or 0.0)
+    phi -= PENALTY_CONTRADICT * max(0, math.floor(spread / GEO_SPREAD_STEP_M) - 1)
+    return min(PHI_MAX, max(0.0, phi))
+
+
 def derive(evidence: Mapping[str, Any], parameters: Mapping[str, Any], source: Mapping[str, Any],
            layout: Layout | None = None, generated_at: str | None = None) -> Twin:
     """A complete twin from evidence: effective trust, flags, layout and geodetic positions."""
@@ -190,7 +209,10 @@ def derive(evidence: Mapping[str, Any], parameters: Mapping[str, Any], source: M
     products = []
     for p in products_ev:
         pid = p["id"]
-        trust = round(node_s[pid] / node_w[pid], 4) if node_w.get(pid) else 0.0
+        if node_w.get(pid):
+            trust = round(node_s[pid] / node_w[pid], 4)
+        else:
+            trust = round(geo_trust(p.get("geo")), 4)
         placed = layout.position(pid)
         position = None
         if placed is not None:

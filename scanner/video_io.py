@@ -36,7 +36,7 @@ IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".
 LIVE_SCHEMES = ("http://", "https://", "rtsp://", "rtsps://", "udp://", "tcp://", "rtp://", "srt://")
 OPEN_TIMEOUT_MS = 5000
 READ_TIMEOUT_MS = 5000
-LOW_DELAY_FFMPEG_OPTIONS = "fflags;nobuffer|flags;low_delay|probesize;32768|analyzeduration;0"
+LOW_DELAY_FFMPEG_OPTIONS = "fflags;nobuffer|flags;low_delay"
 
 
 @dataclass(frozen=True)
@@ -98,8 +98,8 @@ class CaptureSource:
             cap = cv2.VideoCapture(index, cv2.CAP_V4L2)
         else:
             if self.live:
-                # Live streams: no read-ahead buffering, so a frame is handed over as soon as it
-                # arrives (FFmpeg otherwise queues frames while probing, adding seconds of lag).
+                # Live streams: ask FFmpeg not to buffer input, so a frame is handed over as soon
+                # as it has arrived (an operator's own OPENCV_FFMPEG_CAPTURE_OPTIONS win).
                 os.environ.setdefault("OPENCV_FFMPEG_CAPTURE_OPTIONS", LOW_DELAY_FFMPEG_OPTIONS)
             params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, OPEN_TIMEOUT_MS,
                       cv2.CAP_PROP_READ_TIMEOUT_MSEC, READ_TIMEOUT_MS]

@@ -20,7 +20,7 @@ import logging
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 INDOOR_YARD = Path("missions/hall.geojson")
 OUTDOOR_YARD = Path("missions/demo-yard.geojson")
 RESULTS = Path("benchmarks/results/paper_tables.md")
+ROW_NAME = "row.json"
 # The paper's Tables 2 and 3: products → (detected, accuracy %, trustability).
 PAPER = {
     "indoor": {5: (5, 100, 4.0), 22: (18, 94, 4.0), 30: (25, 94, 3.8), 43: (36, 94, 3.8), 90: (78, 94, 3.8)},
@@ -134,7 +135,20 @@ def run_preset(environment: str, products: int, out: Path, seed: int, show_progr
     e = evaluate(twin, read_scenario(workdir / "scenario.json"), label=f"{environment}-{products}")
     metrics = to_json(e)
     (workdir / "eval.json").write_text(json.dumps(metrics, indent=1))
-    return Row(environment, products, metrics, frames, time.monotonic() - started, ms)
+    row = Row(environment, products, metrics, frames, time.monotonic() - started, ms)
+    (workdir / ROW_NAME).write_text(json.dumps(asdict(row), indent=1))
+    return row
+
+
+def stored_rows(out: Path) -> list[Row]:
+    """The rows of every preset already run in `out` (so presets can be run in several goes)."""
+    rows = []
+    for path in sorted(out.glob(f"*/{ROW_NAME}")):
+        try:
+            rows.append(Row(**json.loads(path.read_text())))
+        except (OSError, ValueError, TypeError):
+            continue
+    return rows
 
 
 def _fmt(v: Any, digits: int = 1) -> str:
@@ -157,7 +171,7 @@ def table(rows: list[Row], environment: str) -> str:
 
 def write_results(rows: list[Row], path: Path, command_line: str) -> str:
     text = ["# The paper's Tables 2 and 3, reproduced", "",
-            f"Made by `{command_line}` (offline: scenario and plan by the real commands, the planned flight "
+            f"Made by `{command_line}` in one or more goes (offline: scenario and plan by the real commands, the planned flight "
             "rendered at 4K with exact poses and scanned by the scanner core; see `sitl/bench_paper.py`).", "",
             "Accuracy is the paper's metric: the share of detected products within 2 cm of the truth, after "
             "the best rigid alignment of the twin's metric layout.", ""]
@@ -180,9 +194,9 @@ def write_results(rows: list[Row], path: Path, command_line: str) -> str:
 
 def run_bench(presets: list[tuple[str, int]], out: Path, results: Path, seed: int, show_progress: bool,
               command_line: str) -> str:
-    rows: list[Row] = []
+    """Run `presets`; the tables hold them and any other preset already run in `out`."""
     for environment, products in presets:
         log.info("preset %s-%d", environment, products)
-        rows.append(run_preset(environment, products, out, seed, show_progress))
-        write_results(rows, results, command_line)  # progress survives an interrupted run
-    return write_results(rows, results, command_line)
+        run_preset(environment, products, out, seed, show_progress)
+        write_results(stored_rows(out), results, command_line)  # progress survives an interrupted run
+    return write_results(stored_rows(out), results, command_line)

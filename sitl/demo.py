@@ -114,38 +114,6 @@ def command(tool: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
-_CLI_MODULES = {"yard-plan": "planner.cli", "yard-scan": "scanner.cli", "yard-sitl": "sitl.cli"}
-# Subcommands that live in their own module (`add_parser(subparsers)` + `set_defaults(run=…)`),
-# used directly while the tool's dispatcher does not register them yet.
-_SUBCOMMAND_MODULES = {("yard-plan", "fly"): "planner.cli_fly", ("yard-scan", "run"): "scanner.cli_run"}
-_RUNNER = ("import argparse, importlib, logging, sys\n"
-           "m = importlib.import_module(sys.argv[1])\n"
-           "p = argparse.ArgumentParser(prog=sys.argv[2])\n"
-           "m.add_parser(p.add_subparsers(dest='command', required=True))\n"
-           "a = p.parse_args(sys.argv[3:])\n"
-           "logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s %(levelname)s %(message)s')\n"
-           "sys.exit(a.run(a))\n")
-
-
-def registered(tool: str, sub: str) -> bool:
-    """Whether `tool`'s own parser knows the subcommand `sub`."""
-    import argparse
-    import importlib
-
-    try:
-        parser = importlib.import_module(_CLI_MODULES[tool]).build_parser()
-    except (ImportError, AttributeError):
-        return False
-    return any(isinstance(a, argparse._SubParsersAction) and sub in a.choices for a in parser._actions)
-
-
-def subcommand(tool: str, sub: str, *args: str) -> list[str]:
-    """argv for ``tool sub args…``, through the module's own parser if the tool does not wire it yet."""
-    if (tool, sub) not in _SUBCOMMAND_MODULES or registered(tool, sub):
-        return command(tool, sub, *args)
-    return [sys.executable, "-c", _RUNNER, _SUBCOMMAND_MODULES[(tool, sub)], tool, sub, *args]
-
-
 class Process:
     """A child process with its output in a log file; stopped with SIGTERM, then SIGKILL."""
 
@@ -356,10 +324,10 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
                      "--out", str(out / "twin.json"), "--flight-log", str(out / "flight-log.jsonl"),
                      "--fresh", "--no-progress"]
         log.info("5/6 scanner daemon")
-        scanner = await Process("scanner", subcommand("yard-scan", "run", *scan_args), logs).start()
+        scanner = await Process("scanner", command("yard-scan", "run", *scan_args), logs).start()
         children.append(scanner)
         log.info("6/6 flight")
-        fly = await Process("fly", subcommand("yard-plan", "fly", str(out), "--connect",
+        fly = await Process("fly", command("yard-plan", "fly", str(out), "--connect",
                                               f"udpin://127.0.0.1:{ports.api_udp}"), logs).start()
         children.append(fly)
         total_wp = sum(len(s.get("waypoints", [])) for s in plan.get("sorties", []))

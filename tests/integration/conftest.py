@@ -27,18 +27,8 @@ FLY_TIMEOUT_S = 120.0
 
 
 def fly_command() -> list[str]:
-    """`yard-plan fly` once `planner.cli` has it, else the subcommand's own entry point."""
-    import contextlib
-    import io
-
-    from planner.cli import build_parser
-
-    try:
-        with contextlib.redirect_stderr(io.StringIO()):
-            build_parser().parse_args(["fly", "x"])
-        return [sys.executable, "-m", "planner.cli", "fly"]
-    except SystemExit:
-        return [sys.executable, "-m", "planner.cli_fly"]
+    """`yard-plan fly`, run with this interpreter."""
+    return [sys.executable, "-m", "planner.cli", "fly"]
 
 
 def plan_dir(tmp_path: Path, battery_wh: float, all_outputs: bool = False) -> tuple[Path, Plan]:

@@ -151,3 +151,17 @@ def test_rejections_and_geo_are_counted() -> None:
     g.update(r)
     g.update(r)
     assert g.rejected[("bad", "x")] == 2 and g.nodes["A"].geo_lat.n == 2
+
+
+@pytest.mark.parametrize("geo,expected", [
+    (None, 0.0),
+    ({"observations": 1, "spread_m": 0.0}, 2.0),
+    ({"observations": 3, "spread_m": 0.01}, 3.92),
+    ({"observations": 50, "spread_m": 0.02}, 5.0),
+    ({"observations": 50, "spread_m": 0.12}, 3.5),   # 12 cm spread: one contradiction
+    ({"observations": 4, "spread_m": 0.40}, 0.0),    # clamped
+])
+def test_isolated_products_take_trust_from_their_fixes(geo, expected) -> None:
+    from scanner.twin import geo_trust
+
+    assert geo_trust(geo) == pytest.approx(expected, abs=1e-3)
