@@ -61,7 +61,8 @@ def coverage_ratio(legs: np.ndarray, free_area: Area, footprint_w_m: float, foot
     """Covered fraction (0..1) of the free area for the given sweep legs."""
     if free_area.area <= 0:
         return 0.0
-    return float(covered_area(legs, free_area, footprint_w_m, footprint_h_m).area / free_area.area)
+    # The intersection's area can exceed the free area's by a rounding error; a ratio is at most 1.
+    return min(1.0, float(covered_area(legs, free_area, footprint_w_m, footprint_h_m).area / free_area.area))
 
 
 def repair_swaths(swaths: Sequence[Swath], free_area: Area, flyable: Area, angle_deg: float,

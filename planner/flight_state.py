@@ -26,13 +26,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from planner.atomic_io import write_text_atomic
 from planner.errors import PlanFileError
 from planner.model import Route, Sortie, Waypoint
 
@@ -243,17 +242,7 @@ def _sortie(data: dict[str, Any]) -> SortieSpec:
 def save_state(path: Path, state: FlightState) -> None:
     """Write `state` to `path` atomically and durably."""
     text = json.dumps(state_to_json(state), indent=1, allow_nan=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text)
 
 
 def load_state(path: Path) -> FlightState | None:

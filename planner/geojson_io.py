@@ -371,5 +371,5 @@ def path_feature_collection(plan: Plan) -> dict[str, Any]:
 
 def write_path_geojson(path: str | os.PathLike[str], plan: Plan) -> None:
     """Write path.geojson atomically."""
-    from planner.plan_io import atomic_write_text
-    atomic_write_text(path, json.dumps(path_feature_collection(plan), indent=1) + "\n")
+    from planner.atomic_io import write_text_atomic
+    write_text_atomic(path, json.dumps(path_feature_collection(plan), indent=1) + "\n")

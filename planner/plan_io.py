@@ -21,7 +21,6 @@ import functools
 import json
 import logging
 import os
-import tempfile
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from typing import Any
 import shapely
 from shapely.geometry import mapping, shape
 
+from planner.atomic_io import write_text_atomic
 from planner.camera import CameraModel, px_per_module
 from planner.energy import EnergyModel
 from planner.errors import PlanFileError
@@ -41,29 +41,6 @@ log = logging.getLogger(__name__)
 SCHEMA_ID = "yardscan.plan/1"
 PLAN_FILE = "plan.json"
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "docs" / "plan.schema.json"
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write via a temp file in the same directory, fsync, then `os.replace`."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            os.fchmod(f.fileno(), 0o644)  # mkstemp's 0600 would hide the outputs from other users
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 # --------------------------------------------------------------------------- writing
@@ -146,7 +123,7 @@ def write_plan(outdir: str | os.PathLike[str], plan: Plan) -> Path:
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / PLAN_FILE
-    atomic_write_text(path, json.dumps(plan_to_dict(plan), indent=1, allow_nan=False) + "\n")
+    write_text_atomic(path, json.dumps(plan_to_dict(plan), indent=1, allow_nan=False) + "\n")
     return path
 
 

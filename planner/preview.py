@@ -76,5 +76,5 @@ def render_preview(plan: Plan, dpi: int = 110) -> bytes:
 
 def write_preview(path: str | os.PathLike[str], plan: Plan) -> None:
     """Write preview.png atomically."""
-    from planner.plan_io import atomic_write_bytes
-    atomic_write_bytes(path, render_preview(plan))
+    from planner.atomic_io import write_bytes_atomic
+    write_bytes_atomic(path, render_preview(plan))

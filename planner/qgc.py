@@ -71,5 +71,5 @@ def qgc_plan_text(doc: dict[str, Any]) -> str:
 
 def write_qgc_plan(path: str | os.PathLike[str], doc: dict[str, Any]) -> None:
     """Write a .plan document atomically."""
-    from planner.plan_io import atomic_write_text
-    atomic_write_text(path, qgc_plan_text(doc))
+    from planner.atomic_io import write_text_atomic
+    write_text_atomic(path, qgc_plan_text(doc))

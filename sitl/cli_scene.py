@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import tempfile
 from pathlib import Path
 
+from planner.atomic_io import write_bytes_atomic
 from planner.camera import DEFAULT_HFOV_DEG, CameraModel
 from sitl.conditions import PRESETS as CONDITIONS
 from sitl.errors import RenderError, ScenarioError
@@ -152,14 +152,7 @@ def write_image_atomic(path: str | os.PathLike[str], img) -> None:
     ok, buf = cv2.imencode(suffix, img)
     if not ok:
         raise RenderError(f"{p}: cannot encode the image")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=suffix, dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.tobytes())
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(p, buf.tobytes())
 
 
 def run_video(args: argparse.Namespace) -> int:

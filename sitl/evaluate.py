@@ -310,7 +310,8 @@ def run_eval_files(twin_path: str | os.PathLike[str], scenario_path: str | os.Pa
                    output_stem: str | os.PathLike[str] | None = None, tau_m: float | None = None,
                    margin_m: float = DEFAULT_MARGIN_M, label: str | None = None) -> str:
     """Evaluate files; write <stem>.json and <stem>.md atomically; return the Markdown."""
-    from sitl.scenario_io import read_scenario, write_json_atomic, write_text_atomic
+    from planner.atomic_io import write_json_atomic, write_text_atomic
+    from sitl.scenario_io import read_scenario
 
     tp = Path(twin_path)
     try:

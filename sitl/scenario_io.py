@@ -11,12 +11,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from shapely.geometry.base import BaseGeometry
 
+from planner.atomic_io import write_json_atomic
 from planner.frame import LocalFrame
 from sitl.errors import ScenarioError
 from sitl.scenario import ENVIRONMENTS, Product, RingSpec, Scenario, TagSpec
@@ -86,23 +86,6 @@ def products_geojson(scenario: Scenario) -> dict[str, Any]:
     return {"type": "FeatureCollection", "features": features}
 
 
-def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
-    write_text_atomic(path, json.dumps(obj, indent=1) + "\n")
-
-
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def products_geojson_path(scenario_path: str | os.PathLike[str]) -> Path:

@@ -208,7 +208,7 @@ class CameraStream:
         try:
             async with asyncio.timeout(REQUEST_TIMEOUT_S):
                 request = await reader.readline()
-                while (line := await reader.readline()) not in (b"\r\n", b"\n", b""):
+                while await reader.readline() not in (b"\r\n", b"\n", b""):
                     pass
             parts = request.decode("latin-1").split()
             path = parts[1].split("?")[0] if len(parts) >= 2 else ""

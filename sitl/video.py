@@ -30,7 +30,8 @@ from sitl.errors import RenderError, ScenarioError
 from sitl.poses import TimedPose, load_flight_plan, pose_to_wgs84, sample_poses
 from sitl.render import Renderer
 from sitl.scenario import Scenario
-from sitl.scenario_io import read_scenario, write_json_atomic, write_text_atomic
+from planner.atomic_io import write_json_atomic, write_text_atomic
+from sitl.scenario_io import read_scenario
 
 log = logging.getLogger(__name__)
 

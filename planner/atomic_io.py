@@ -1,0 +1,41 @@
+"""Atomic, durable file writes shared by every package.
+
+A reader (a person, the scanner daemon, a crashed-and-restarted job) sees either the old
+file or the new one, never a torn one: the data goes to a temporary file in the target's
+directory, is fsynced, then `os.replace`d over the target.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Replace `path` with `data` atomically, creating its directory if needed."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o644)  # mkstemp's 0600 would hide the outputs from other users
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Replace `path` with the UTF-8 `text` atomically."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path: str | os.PathLike[str], obj: Any, indent: int | None = 1) -> None:
+    """Replace `path` with `obj` as strict JSON (no NaN) plus a final newline, atomically."""
+    write_text_atomic(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")
