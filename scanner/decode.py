@@ -24,8 +24,8 @@ Strategy (measured on 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Protocol, Sequence
+from dataclasses import dataclass, replace
+from typing import Callable, Protocol, Sequence
 
 import cv2
 import numpy as np
@@ -33,10 +33,21 @@ import numpy as np
 from .errors import DecoderUnavailable
 from .model import Point, RawCode
 
+CANDIDATE_MIN_WIDTH_PX = 1280  # narrower frames are decoded whole (a 720p frame takes ~3 ms)
+CANDIDATE_GRADIENT_PX = 7  # local grey range window, in quarter-resolution pixels (28 px)
+CANDIDATE_ERODE_PX = 13  # drops thin high-range bands (ring strokes, plate edges); a tag core survives
+CANDIDATE_CONTRAST = (24.0, 48.0)  # clamp of the range threshold (zxing's binariser needs ~24)
+CANDIDATE_MEDIAN_GAIN = 3.0  # threshold = gain × the frame's median local range, within the clamp
+CANDIDATE_MARGIN_PX = 12  # full-resolution margin around a region (quiet zone for the finder scan)
+EXPLAINED_SIDES = 1.3  # a box within this many tag sides of a 2×-decoded code holds nothing else
+CANDIDATE_MAX_AREA = 0.8  # above this share of the frame, one whole-frame pass is cheaper
 MIN_MODULE_PX_FOR_DOWNSCALE = 5.8  # 6 px/module nominal, less the decoder's ~3 % side error
 MIN_MODULE_PX_FOR_THIRD = 4.4  # 1.5× downscale from 4.5 px/module nominal
 FULL_RES_WIDTH_PX = 2560  # frames narrower than this are decoded at full resolution
 QR_MODULES_V1 = 21
+
+
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), full-resolution pixels
 
 
 class Decoder(Protocol):
@@ -128,6 +139,7 @@ class DecodeConfig:
     fallback: bool = True
     full_res_if_empty: bool = True
     thorough: bool = False  # always run the full-resolution pass as well (offline `detect`)
+    candidates: bool = True  # decode full-resolution regions of high local contrast only (see find_tags)
     refine: bool = True  # re-decode downscaled hits at full resolution (the pipeline defers this)
 
 
@@ -225,16 +237,128 @@ def decode_factor(width_px: int, config: DecodeConfig, module_px_hint: float | N
     return 1.0
 
 
+_GRADIENT_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (CANDIDATE_GRADIENT_PX, CANDIDATE_GRADIENT_PX))
+_ERODE_KERNEL = np.ones((CANDIDATE_ERODE_PX, CANDIDATE_ERODE_PX), np.uint8)
+
+
+def candidate_boxes(quarter: np.ndarray, width_px: int, height_px: int) -> list[Box]:
+    """Full-resolution boxes that may hold a QR symbol, from the frame at 1/4 scale (`quarter`).
+
+    A symbol has dark and light modules within every ~7 modules, so its grey range (max − min)
+    over a 28 px window stays near the print contrast everywhere inside it, also after the
+    4× area averaging. The range map is thresholded at 3× its frame median, clamped to
+    24–48 grey levels (a dark or washed-out frame lowers it, textured ground raises it),
+    eroded by 13 px (52 full-resolution px: drops ring strokes, plate edges, bar edges and
+    grain; the core of a symbol of ≥ 2.5 px/module survives), and each remaining blob's box
+    is grown back by the erosion plus `CANDIDATE_MARGIN_PX`. Overlapping boxes are merged.
+    ~1 ms on 4K (the quarter-scale image is made by the caller).
+    """
+    rng = cv2.morphologyEx(quarter, cv2.MORPH_GRADIENT, _GRADIENT_KERNEL)
+    sample = rng[::8, ::8].ravel()
+    median_range = float(np.partition(sample, len(sample) // 2)[len(sample) // 2]) if sample.size else 0.0
+    lo, hi = CANDIDATE_CONTRAST
+    threshold = min(hi, max(lo, CANDIDATE_MEDIAN_GAIN * median_range))
+    _, mask = cv2.threshold(rng, threshold, 255, cv2.THRESH_BINARY)
+    mask = cv2.erode(mask, _ERODE_KERNEL)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    fx, fy = width_px / quarter.shape[1], height_px / quarter.shape[0]
+    grow, margin = CANDIDATE_ERODE_PX // 2 + 1, CANDIDATE_MARGIN_PX
+    boxes = []
+    for c in contours:
+        x, y, bw, bh = cv2.boundingRect(c)
+        boxes.append((max(0, int((x - grow) * fx) - margin), max(0, int((y - grow) * fy) - margin),
+                      min(width_px, int(math.ceil((x + bw + grow) * fx)) + margin),
+                      min(height_px, int(math.ceil((y + bh + grow) * fy)) + margin)))
+    return merge_boxes(boxes)
+
+
+def merge_boxes(boxes: Sequence[Box]) -> list[Box]:
+    """Union overlapping boxes until none overlap (a symbol split over two boxes is decoded whole)."""
+    out = sorted(boxes)
+    merged = True
+    while merged:
+        merged = False
+        result: list[Box] = []
+        for b in out:
+            for i, a in enumerate(result):
+                if b[0] < a[2] and a[0] < b[2] and b[1] < a[3] and a[1] < b[3]:
+                    result[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    merged = True
+                    break
+            else:
+                result.append(b)
+        out = result
+    return out
+
+
+def box_area_px(box: Box) -> int:
+    return (box[2] - box[0]) * (box[3] - box[1])
+
+
+def explains(box: Box, codes: Sequence[RawCode]) -> bool:
+    """Whether the codes decoded in `box` account for all of it: the box lies within
+    `EXPLAINED_SIDES` of some code's centre on every side (plus the box's growth and margin).
+
+    A box grows to cover every high-contrast blob in it, and another symbol's core reaches at
+    least 0.98 + 0.5 sides from a decoded neighbour's centre along one axis (their plates
+    cannot overlap), beyond 1.3 sides. A single tag's box (quiet zone, a ring of up to ~1.2
+    sides) stays within. So a box the codes do not explain may hide a symbol the 2× copy
+    could not read, and is decoded again at full resolution (a larger ring costs time only).
+    """
+    if not codes:
+        return False
+    pad = (CANDIDATE_ERODE_PX // 2 + 1) * 4 + CANDIDATE_MARGIN_PX
+    reach = [(_centre(c.corners_px), EXPLAINED_SIDES * _side_px(c.corners_px) + pad) for c in codes]
+    x0, y0, x1, y1 = box
+    return (min(cx - r for (cx, _), r in reach) <= x0 and max(cx + r for (cx, _), r in reach) >= x1 and
+            min(cy - r for (_, cy), r in reach) <= y0 and max(cy + r for (_, cy), r in reach) >= y1)
+
+
+def uses_candidates(width_px: int, config: DecodeConfig) -> bool:
+    """Whether `find_tags` decodes candidate regions (else whole, possibly downscaled, frames)."""
+    return config.candidates and config.downscale is None and width_px >= CANDIDATE_MIN_WIDTH_PX
+
+
+def factor_ok(half: np.ndarray | None, width_px: int, module_px_hint: float | None) -> bool:
+    """Whether candidate boxes are decoded on the 2× copy `half` first (modules ≥ 5.8 px)."""
+    return half is not None and half.shape[1] * 2 == width_px and module_px_hint is not None and \
+        module_px_hint >= MIN_MODULE_PX_FOR_DOWNSCALE
+
+
+def _decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], half: np.ndarray | None,
+                  absorb: Callable[[list[RawCode], float, str], None]) -> None:
+    """Decode each box as a view of `gray`; with `half` (the 2× copy) first there, keeping
+    the full-resolution pass for boxes its codes do not `explain`."""
+    for box in boxes:
+        x0, y0, x1, y1 = box
+        if half is not None:
+            hx0, hy0 = x0 // 2, y0 // 2
+            codes = [RawCode(c.text, _shift(c.corners_px, 2 * hx0, 2 * hy0, 2.0), True, c.modules)
+                     for c in decoder.decode(half[hy0:(y1 + 1) // 2, hx0:(x1 + 1) // 2]) if c.valid]
+            absorb(codes, 1.0, "downscale2")
+            if explains(box, codes):
+                continue
+        absorb([RawCode(c.text, _shift(c.corners_px, x0, y0), c.valid, c.modules)
+                for c in decoder.decode(gray[y0:y1, x0:x1])], 1.0, "roi")
+
+
 def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeConfig(),
               module_px_hint: float | None = None,
-              small: np.ndarray | None = None) -> tuple[list[FoundCode], list[str]]:
+              small: np.ndarray | None = None,
+              quarter: np.ndarray | None = None) -> tuple[list[FoundCode], list[str]]:
     """All QR symbols in the full-resolution grey `gray`, with full-resolution corners.
 
-    `small` may carry the frame already downscaled by `decode_factor(...)`. Returns the
-    codes (deduplicated by position) and the names of the passes that ran.
+    With `uses_candidates(...)` (frames ≥ 1280 px wide, automatic scale), zxing runs only on
+    full-resolution views of `candidate_boxes` (pass "roi"), unless those cover more than
+    half the frame (then one whole-frame pass, "full"). `quarter` may carry the frame at
+    1/4 scale. Otherwise `small` may carry the frame already downscaled by
+    `decode_factor(...)`. In every mode, a frame where nothing decoded gets a whole-frame
+    pass (`full_res_if_empty`). Returns the codes (deduplicated by position) and the names
+    of the passes that ran.
     """
     h, w = gray.shape[:2]
-    factor = decode_factor(w, config, module_px_hint)
+    roi_mode = uses_candidates(w, config)
+    factor = 1.0 if roi_mode else decode_factor(w, config, module_px_hint)
     passes: list[str] = []
     found: list[FoundCode] = []
     located: list[tuple[Point, float]] = []  # (centre, side) of symbols seen but not decoded
@@ -256,14 +380,27 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
             else:
                 located.append((centre, side))
 
-    if factor > 1:
+    if roi_mode:
+        if quarter is None:
+            quarter = downscaled(downscaled(gray, 2), 2)
+        boxes = candidate_boxes(quarter, w, h)
+        if sum(box_area_px(b) for b in boxes) > CANDIDATE_MAX_AREA * w * h:
+            # Texture everywhere (or huge tags): whole frames are cheaper, at the hinted scale.
+            roi_mode = False
+            factor = decode_factor(w, replace(config, candidates=False), module_px_hint)
+            if small is not None and small.shape[1] != round(w / factor):
+                small = None
+        else:
+            _decode_boxes(gray, decoder, boxes, small if factor_ok(small, w, module_px_hint) else None, absorb)
+            passes.append("roi-half" if factor_ok(small, w, module_px_hint) else "roi")
+    if not roi_mode and factor > 1:
         if small is None:
             small = downscaled(gray, factor)
         absorb(decoder.decode(small), gray.shape[1] / small.shape[1], f"downscale{factor:g}")
         passes.append(f"downscale{factor:g}")
         if config.refine:
             found = [refine_code(gray, decoder, f) for f in found]
-    if factor == 1 or config.thorough or (config.full_res_if_empty and not found):
+    if (factor == 1 and not roi_mode) or config.thorough or (config.full_res_if_empty and not found):
         absorb(decoder.decode(gray), 1.0, "full")
         passes.append("full")
     if config.fallback and located:

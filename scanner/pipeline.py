@@ -26,7 +26,7 @@ import numpy as np
 from planner.camera import CameraModel
 
 from .decode import (DecodeConfig, Decoder, FoundCode, ZxingDecoder, decode_factor, downscaled, find_tags,
-                     refine_code, tag_geometry)
+                     refine_code, tag_geometry, uses_candidates)
 from .direction import DEFAULT_TAU_PX, classify, rotate_north_up
 from .errors import BadImage, BadParameter
 from .georef import focal_px_for, georeference, offset_to_latlon, tag_plane_offsets_m
@@ -193,9 +193,18 @@ class Pipeline:
         cfg = self.config
         gray = to_gray(frame)
         h, w = gray.shape[:2]
-        factor = decode_factor(w, cfg.decode, self.module_px_hint)
-        small = downscaled(gray, factor) if factor > 1 else None
-        codes, passes = find_tags(gray, self.decoder, replace(cfg.decode, refine=False), self.module_px_hint, small)
+        quarter = None
+        if uses_candidates(w, cfg.decode):
+            # One 2× and one 4× area-averaged copy (~0.6 ms on 4K): the candidate map and
+            # the ring search's pyramid levels.
+            factor = 2.0
+            small = downscaled(gray, 2)
+            quarter = downscaled(small, 2)
+        else:
+            factor = decode_factor(w, cfg.decode, self.module_px_hint)
+            small = downscaled(gray, factor) if factor > 1 else None
+        codes, passes = find_tags(gray, self.decoder, replace(cfg.decode, refine=False), self.module_px_hint, small,
+                                  quarter)
         accepted: list[FoundCode] = []
         rejected: list[Rejected] = []
         for code in codes:
@@ -206,7 +215,9 @@ class Pipeline:
                 accepted.append(code)
         accepted, dupes = _drop_duplicates(accepted)
         rejected.extend(dupes)
-        pyramid = (small, int(factor)) if small is not None and factor == 2 else None
+        pyramid = [(small, 2)] if small is not None and factor == 2 else []
+        if quarter is not None:
+            pyramid.append((quarter, 4))
         detections = []
         for code in accepted:
             tag, exact = _tag(code, gray)

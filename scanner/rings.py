@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -102,7 +103,7 @@ def _ray_minima(prof: np.ndarray, radii: np.ndarray, step: float) -> tuple[np.nd
         return None
     p = prof[rows]
     lo, hi = p.min(axis=1, keepdims=True), p.max(axis=1, keepdims=True)
-    if float(np.mean(hi - lo)) < MIN_RING_CONTRAST:
+    if float((hi - lo).sum()) < MIN_RING_CONTRAST * len(rows):  # mean contrast (np.mean costs ~10 µs)
         return None
     w = np.maximum(0.5 * (lo + hi) - p, 0.0)
     return rows, (w @ radii.astype(np.float64)) / np.maximum(w.sum(axis=1), 1e-9)
@@ -141,9 +142,9 @@ def refine_ring(gray: np.ndarray, center_px: Point, r_lo_px: float, r_hi_px: flo
     radii = np.arange(max(1.0, r_lo_px), r_hi_px, step, dtype=np.float32)
     if len(radii) < 5:
         return None
-    mean = _profiles(gray, cx, cy, radii, rays).mean(axis=0)
+    mean = _profiles(gray, cx, cy, radii, rays).sum(axis=0) * np.float32(1.0 / rays)
     k0 = int(mean.argmin())
-    if float(mean.mean()) - float(mean[k0]) < MIN_RING_CONTRAST:
+    if float(mean.sum()) / len(mean) - float(mean[k0]) < MIN_RING_CONTRAST:
         return None  # no radius is dark on (nearly) every ray: clutter, not a ring
     r0 = float(radii[k0])
     narrow = narrow_px
@@ -165,21 +166,23 @@ def refine_ring(gray: np.ndarray, center_px: Point, r_lo_px: float, r_hi_px: flo
         if moved < 0.25:  # already centred: a second pass would change nothing
             break
         narrow = max(2.0, 0.6 * narrow)
-    rms = float(np.sqrt(np.mean((np.hypot(px - cx, py - cy) - r0) ** 2)))
+    dev = np.hypot(px - cx, py - cy) - r0
+    rms = math.sqrt(float(dev @ dev) / len(dev))
     if rms > max(0.75, MAX_RING_RMS_NARROW * narrow_px) or not r_lo_px <= r0 <= r_hi_px:
         return None
     return Ring((float(cx), float(cy)), float(r0))
 
 
 def find_ring(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(),
-              pyramid: tuple[np.ndarray, int] | None = None) -> Ring | None:
+              pyramid: Sequence[tuple[np.ndarray, int]] | tuple[np.ndarray, int] | None = None) -> Ring | None:
     """The ring around `tag`, searched in a region of the full-resolution `gray` (a view).
 
     The Hough transform runs on that region halved (`cv2.pyrDown`) until the tag is less
     than twice `work_side_px` wide, then resized to about `work_side_px` (Hough's cost
     grows fast with the radius range), with the paper's parameters scaled to that size; the
     circle is then refined at full resolution by `refine_ring`. `pyramid` = (downscaled
-    frame, integer factor) lets the halving start from a copy that already exists.
+    frame, integer factor) pairs (or one pair) let the halving start from a copy that
+    already exists: the coarsest one not coarser than the work level.
     """
     if not config.enabled:
         return None
@@ -190,8 +193,10 @@ def find_ring(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(),
     while tag.side_px / 2 ** (level + 1) >= config.work_side_px:
         level += 1
     src, f = gray, 1
-    if pyramid is not None and 1 < pyramid[1] <= 2 ** level:
-        src, f = pyramid
+    levels = [pyramid] if isinstance(pyramid, tuple) else list(pyramid or [])
+    for img, k in levels:
+        if f < k <= 2 ** level:
+            src, f = img, k
     h, w = src.shape[:2]
     # Region in the source level (pixel centres: x_level = (x + ½)/f − ½), whole work pixels.
     step = 2 ** level // f

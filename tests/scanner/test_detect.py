@@ -54,7 +54,7 @@ def test_4k_fast_path_twenty_tags(pipeline: Pipeline) -> None:
     pipeline.module_px_hint = None
     r = pipeline.process_frame(img)
     _check(r, drawn)
-    assert r.decode_passes[0] == "downscale2"
+    assert r.decode_passes == ("roi",)  # candidate regions only: no whole-frame pass
 
 
 def test_colour_frame_same_as_grey() -> None:
