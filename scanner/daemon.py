@@ -351,6 +351,7 @@ class Daemon:
         twin = await loop.run_in_executor(self._core_thread, self.core.twin, self._extra())
         await asyncio.to_thread(self._write_twin, self.config.out, twin)
         self.state.snapshots += 1
+        _return_free_heap()
         if upload_reason is not None and self.uploader is not None:
             await asyncio.to_thread(self.uploader.submit, twin, upload_reason)
         return twin
@@ -419,6 +420,24 @@ class Daemon:
         while not self.stop.is_set():
             self.on_status(self.status_line())
             await _nap(self.stop, self.config.status_s)
+
+
+def _return_free_heap() -> None:
+    """Give the heap freed after a snapshot back to the OS (glibc keeps it otherwise, so RSS
+    would creep up to the high-water mark of twin building over hours). No-op off glibc."""
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        try:
+            import ctypes
+
+            _MALLOC_TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _MALLOC_TRIM = False
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM: Any = None
 
 
 def _first_scanner_error(group: BaseExceptionGroup) -> BaseException:

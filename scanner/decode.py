@@ -36,10 +36,11 @@ from .model import Point, RawCode
 CANDIDATE_MIN_WIDTH_PX = 1280  # narrower frames are decoded whole (a 720p frame takes ~3 ms)
 CANDIDATE_GRADIENT_PX = 7  # local grey range window, in quarter-resolution pixels (28 px)
 CANDIDATE_ERODE_PX = 13  # drops thin high-range bands (ring strokes, plate edges); a tag core survives
-CANDIDATE_CONTRAST = (24.0, 48.0)  # clamp of the range threshold (zxing's binariser needs ~24)
-CANDIDATE_MEDIAN_GAIN = 3.0  # threshold = gain × the frame's median local range, within the clamp
+CANDIDATE_MIN_CONTRAST = 24.0  # grey levels; zxing's binariser needs a local range of ~24 anyway
+CANDIDATE_P90_GAIN = 1.5  # threshold = 1.5 × the frame's 90th-percentile score (the ground's texture) ...
+CANDIDATE_TOP_SHARE = 0.5  # ... but at most half the frame's best score (tags covering > 10 % of it)
 CANDIDATE_MARGIN_PX = 12  # full-resolution margin around a region (quiet zone for the finder scan)
-EXPLAINED_SIDES = 1.3  # a box within this many tag sides of a 2×-decoded code holds nothing else
+EXPLAINED_SIDES = 1.45  # a box within this many tag sides of a 2×-decoded code holds nothing else
 CANDIDATE_MAX_AREA = 0.8  # above this share of the frame, one whole-frame pass is cheaper
 MIN_MODULE_PX_FOR_DOWNSCALE = 5.8  # 6 px/module nominal, less the decoder's ~3 % side error
 MIN_MODULE_PX_FOR_THIRD = 4.4  # 1.5× downscale from 4.5 px/module nominal
@@ -140,6 +141,7 @@ class DecodeConfig:
     full_res_if_empty: bool = True
     thorough: bool = False  # always run the full-resolution pass as well (offline `detect`)
     candidates: bool = True  # decode full-resolution regions of high local contrast only (see find_tags)
+    track: bool = True  # also decode where the previous frame's tags should be (`Pipeline`, `tracking`)
     refine: bool = True  # re-decode downscaled hits at full resolution (the pipeline defers this)
 
 
@@ -245,27 +247,35 @@ def candidate_boxes(quarter: np.ndarray, width_px: int, height_px: int) -> list[
     """Full-resolution boxes that may hold a QR symbol, from the frame at 1/4 scale (`quarter`).
 
     A symbol has dark and light modules within every ~7 modules, so its grey range (max − min)
-    over a 28 px window stays near the print contrast everywhere inside it, also after the
-    4× area averaging. The range map is thresholded at 3× its frame median, clamped to
-    24–48 grey levels (a dark or washed-out frame lowers it, textured ground raises it),
-    eroded by 13 px (52 full-resolution px: drops ring strokes, plate edges, bar edges and
-    grain; the core of a symbol of ≥ 2.5 px/module survives), and each remaining blob's box
-    is grown back by the erosion plus `CANDIDATE_MARGIN_PX`. Overlapping boxes are merged.
-    ~1 ms on 4K (the quarter-scale image is made by the caller).
+    over a 7 px (28 full-resolution px) window stays near the print contrast everywhere
+    inside it, also after the 4× area averaging. The score of a pixel is the lowest range
+    within 13 px of it (an erosion: ring strokes, plate and bar edges, grain and noise score
+    low; the core of a symbol of ≥ 2.5 px/module keeps its contrast). The threshold adapts
+    to the frame: 1.5 × its 90th-percentile score (textured ground raises it, a dark frame
+    lowers it), at most half its best score, at least 24 grey levels. Each blob above it
+    gives a box grown back by the erosion (more for large blobs) and `CANDIDATE_MARGIN_PX`; overlapping boxes are
+    merged. Measured margins (tag score / threshold): ≥ 4× on composed frames, ≥ 1.4× on
+    `yard-sitl` outdoor, glare and low-light renders (tags score 37 where the threshold is 24,
+    and 158 where the ground's texture sets it to ~115). ~1 ms on 4K.
     """
-    rng = cv2.morphologyEx(quarter, cv2.MORPH_GRADIENT, _GRADIENT_KERNEL)
-    sample = rng[::8, ::8].ravel()
-    median_range = float(np.partition(sample, len(sample) // 2)[len(sample) // 2]) if sample.size else 0.0
-    lo, hi = CANDIDATE_CONTRAST
-    threshold = min(hi, max(lo, CANDIDATE_MEDIAN_GAIN * median_range))
-    _, mask = cv2.threshold(rng, threshold, 255, cv2.THRESH_BINARY)
-    mask = cv2.erode(mask, _ERODE_KERNEL)
+    # Grey erosion of the range map = the binary erosion of every thresholded mask at once.
+    score = cv2.erode(cv2.morphologyEx(quarter, cv2.MORPH_GRADIENT, _GRADIENT_KERNEL), _ERODE_KERNEL)
+    sample = score[::4, ::4].ravel()
+    if sample.size == 0:
+        return []
+    k90 = int(0.9 * (sample.size - 1))
+    p90, top = float(np.partition(sample, k90)[k90]), float(sample.max())
+    threshold = max(CANDIDATE_MIN_CONTRAST, min(CANDIDATE_P90_GAIN * p90, CANDIDATE_TOP_SHARE * top))
+    _, mask = cv2.threshold(score, threshold, 255, cv2.THRESH_BINARY)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     fx, fy = width_px / quarter.shape[1], height_px / quarter.shape[0]
-    grow, margin = CANDIDATE_ERODE_PX // 2 + 1, CANDIDATE_MARGIN_PX
+    margin = CANDIDATE_MARGIN_PX
     boxes = []
     for c in contours:
         x, y, bw, bh = cv2.boundingRect(c)
+        # Back by the erosion, plus 25 % of a blob's size beyond 32 px (≥ 7 px/module): there
+        # the finder patterns' uniform cores score low and the erosion eats into the corners.
+        grow = CANDIDATE_ERODE_PX // 2 + 1 + int(math.ceil(0.25 * max(0, max(bw, bh) - 32)))
         boxes.append((max(0, int((x - grow) * fx) - margin), max(0, int((y - grow) * fy) - margin),
                       min(width_px, int(math.ceil((x + bw + grow) * fx)) + margin),
                       min(height_px, int(math.ceil((y + bh + grow) * fy)) + margin)))
@@ -297,13 +307,14 @@ def box_area_px(box: Box) -> int:
 
 def explains(box: Box, codes: Sequence[RawCode]) -> bool:
     """Whether the codes decoded in `box` account for all of it: the box lies within
-    `EXPLAINED_SIDES` of some code's centre on every side (plus the box's growth and margin).
+    `EXPLAINED_SIDES` (1.45) of some code's centre on every side (plus the box's growth and margin).
 
-    A box grows to cover every high-contrast blob in it, and another symbol's core reaches at
-    least 0.98 + 0.5 sides from a decoded neighbour's centre along one axis (their plates
-    cannot overlap), beyond 1.3 sides. A single tag's box (quiet zone, a ring of up to ~1.2
-    sides) stays within. So a box the codes do not explain may hide a symbol the 2× copy
-    could not read, and is decoded again at full resolution (a larger ring costs time only).
+    A single tag's box (quiet zone, a ring of up to ~1.2 sides) stays within ~1.15 sides
+    (measured at 4–8 px/module). Another symbol in the box reaches further: plates cannot
+    overlap, so its core extends ≥ 0.98 + 0.5 sides from the decoded centre along one axis.
+    So a box the codes do not explain may
+    hide a symbol the 2× copy could not read, and is decoded again at full resolution (a
+    larger ring costs time, not tags).
     """
     if not codes:
         return False
@@ -338,8 +349,29 @@ def _decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], half
             absorb(codes, 1.0, "downscale2")
             if explains(box, codes):
                 continue
-        absorb([RawCode(c.text, _shift(c.corners_px, x0, y0), c.valid, c.modules)
-                for c in decoder.decode(gray[y0:y1, x0:x1])], 1.0, "roi")
+        codes = decoder.decode(gray[y0:y1, x0:x1])  # a view, not a copy
+        if any(not c.valid for c in codes):
+            # A symbol located but not read: the box may cut it (glare can eat into a
+            # symbol's score), so decode a box grown by a quarter once more.
+            x0, y0, x1, y1 = grown_box(box, 0.25, gray.shape)
+            codes = decoder.decode(gray[y0:y1, x0:x1])
+        absorb([RawCode(c.text, _shift(c.corners_px, x0, y0), c.valid, c.modules) for c in codes], 1.0, "roi")
+
+
+def grown_box(box: Box, share: float, shape: tuple[int, ...]) -> Box:
+    """`box` grown by `share` of its size (at least 16 px) on every side, clipped to the frame."""
+    x0, y0, x1, y1 = box
+    g = max(16, int(share * max(x1 - x0, y1 - y0)))
+    return max(0, x0 - g), max(0, y0 - g), min(shape[1], x1 + g), min(shape[0], y1 + g)
+
+
+def decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], pass_name: str) -> list[FoundCode]:
+    """Valid codes in full-resolution views of `gray` (e.g. where tracked tags should be)."""
+    out = []
+    for x0, y0, x1, y1 in boxes:
+        out += [FoundCode(c.text, _shift(c.corners_px, x0, y0), pass_name, c.modules)
+                for c in decoder.decode(gray[y0:y1, x0:x1]) if c.valid]
+    return out
 
 
 def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeConfig(),

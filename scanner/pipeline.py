@@ -4,12 +4,14 @@ grey once → decode (`decode.find_tags`) → validate payloads → sub-pixel ta
 rings and Algorithm 2 (`rings.find_ring`) → each tag's own plane from its apparent size
 (`georef.tag_plane_offsets_m`) → Algorithm 3 on neighbouring pairs, north-up when the
 heading is known, with metric offsets → georeference when the pose and camera allow.
-The frame is never copied beyond the grey conversion and one downscaled copy; every
-region is a view.
+The frame is never copied beyond the grey conversion and two small copies (1/2 and 1/4
+scale, ~2.6 MB for 4K); every region is a view.
 
-A `Pipeline` keeps two numbers across frames: the smallest module size of the last frame
-with tags (it picks the next frame's decode scale) and a running estimate of ring radius
-over tag side (ringed tags then take their apparent size from the ring).
+A `Pipeline` keeps across frames: the smallest module size of the last frame with tags (it
+picks the decode scale), a running estimate of ring radius over tag side (ringed tags then
+take their apparent size from the ring), and the last frame's tags (`tracking`: a tag read
+there but not found now by the per-frame decode is looked for where the frame motion puts
+it).
 """
 
 from __future__ import annotations
@@ -25,8 +27,8 @@ import numpy as np
 
 from planner.camera import CameraModel
 
-from .decode import (DecodeConfig, Decoder, FoundCode, ZxingDecoder, decode_factor, downscaled, find_tags,
-                     refine_code, tag_geometry, uses_candidates)
+from .decode import (DecodeConfig, Decoder, FoundCode, ZxingDecoder, decode_boxes, decode_factor, downscaled,
+                     find_tags, refine_code, tag_geometry, uses_candidates)
 from .direction import DEFAULT_TAU_PX, classify, rotate_north_up
 from .errors import BadImage, BadParameter
 from .georef import focal_px_for, georeference, offset_to_latlon, tag_plane_offsets_m
@@ -34,6 +36,7 @@ from .model import (Detection, FrameKind, FrameResult, GeoFix, Pose, Provenance,
                     Tag)
 from .payload import DEFAULT_ID_PATTERN, compile_id_pattern, escape_text, validate_payload
 from .rings import RingConfig, find_ring
+from .tracking import Track, predicted_boxes
 
 DEFAULT_NEIGHBOURS = 8
 RING_RATIO_GAIN = 0.05  # running-mean gain of the ring-radius/tag-side estimate
@@ -181,6 +184,7 @@ class Pipeline:
         self._policy = compile_id_pattern(self.config.id_pattern)
         self.module_px_hint: float | None = None
         self.ring_per_side: float | None = None  # running estimate of ring radius / tag side
+        self.tracks: tuple[Track, ...] = ()  # the tags of the last frame (`tracking`)
 
     def process_frame(self, frame: object, pose: Pose | None = None, frame_index: int = 0,
                       t_s: float | None = None) -> FrameResult:
@@ -205,6 +209,8 @@ class Pipeline:
             small = downscaled(gray, factor) if factor > 1 else None
         codes, passes = find_tags(gray, self.decoder, replace(cfg.decode, refine=False), self.module_px_hint, small,
                                   quarter)
+        if cfg.decode.track and self.tracks:
+            codes, passes = self._tracked(gray, codes, passes)
         accepted: list[FoundCode] = []
         rejected: list[Rejected] = []
         for code in codes:
@@ -258,7 +264,20 @@ class Pipeline:
                              (time.perf_counter() - t0) * 1000.0, tuple(passes))
         if result.min_module_px is not None:
             self.module_px_hint = result.min_module_px
+        self.tracks = tuple(Track(d.id, d.tag.center_px, d.tag.side_px) for d in detections)
         return result
+
+    def _tracked(self, gray: np.ndarray, codes: list[FoundCode], passes: list[str]) -> tuple[list[FoundCode], list[str]]:
+        """`codes` plus the last frame's tags read again where the frame motion puts them."""
+        current = {c.text: tag_geometry(c.corners_px)[0] for c in codes}
+        boxes = predicted_boxes(self.tracks, current, gray.shape[1], gray.shape[0])
+        if not boxes:
+            return codes, passes
+        extra: dict[str, FoundCode] = {}
+        for code in decode_boxes(gray, self.decoder, [b for _, b in boxes], "track"):
+            if code.text not in current:
+                extra.setdefault(code.text, code)
+        return codes + list(extra.values()), passes + ["track"]
 
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)

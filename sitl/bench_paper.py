@@ -1,7 +1,8 @@
 """`yard-sitl bench-paper`: the paper's Tables 2 (indoor) and 3 (outdoor), reproduced offline.
 
-For every preset (indoor 5, 22, 30, 43, 90 products on ``missions/hall.geojson``; outdoor 4, 12,
-21, 67, 98 on ``missions/demo-yard.geojson``) it runs the real commands for ground truth and
+For every preset (indoor 5, 22, 30, 43, 90 products on ``missions/hall.geojson``, or on the demo
+yard with an indoor floor when the hall cannot hold them; outdoor 4, 12, 21, 67, 98 on
+``missions/demo-yard.geojson``) it runs the real commands for ground truth and
 plan (``yard-sitl scenario --preset``, ``yard-plan plan``), then flies the plan offline: poses
 along every sortie at the planned speed (`sitl.poses.sample_poses`), sampled so that the ground
 moves a third of the along-track footprint between frames, each rendered at 4K under the
@@ -126,10 +127,17 @@ def run_preset(environment: str, products: int, out: Path, seed: int, show_progr
 
     workdir = out / f"{environment}-{products}"
     workdir.mkdir(parents=True, exist_ok=True)
-    yard = INDOOR_YARD if environment == "indoor" else OUTDOOR_YARD
+    yards = (INDOOR_YARD, OUTDOOR_YARD) if environment == "indoor" else (OUTDOOR_YARD,)
     started = time.monotonic()
-    run_tool(["yard-sitl", "scenario", str(yard), "--preset", f"{environment}-{products}", "--seed", str(seed),
-              "-o", str(workdir / "scenario.json")], workdir / "scenario.log")
+    for i, yard in enumerate(yards):  # the hall holds 34 stacks: larger indoor presets use the big yard
+        try:
+            run_tool(["yard-sitl", "scenario", str(yard), "--preset", f"{environment}-{products}",
+                      "--seed", str(seed), "-o", str(workdir / "scenario.json")], workdir / "scenario.log")
+            break
+        except DemoError:
+            if i == len(yards) - 1:
+                raise
+            log.info("%s cannot hold %d stacks; trying %s", yard, products, yards[i + 1])
     run_tool(["yard-plan", "plan", str(yard), "-o", str(workdir)], workdir / "plan.log")
     twin, frames, ms = fly_offline(workdir, environment, seed, show_progress)
     e = evaluate(twin, read_scenario(workdir / "scenario.json"), label=f"{environment}-{products}")
@@ -169,10 +177,20 @@ def table(rows: list[Row], environment: str) -> str:
     return "\n".join(lines)
 
 
-def write_results(rows: list[Row], path: Path, command_line: str) -> str:
+def command_for(rows: list[Row]) -> str:
+    """The one command that makes these rows: `yard-sitl bench-paper [--presets …]`."""
+    names = [f"{r.environment}-{r.products}" for r in sorted(rows, key=lambda r: (r.environment != "indoor",
+                                                                                  r.products))]
+    everything = sum(len(v) for v in PAPER.values())
+    return "yard-sitl bench-paper" + ("" if len(names) == everything else f" --presets {','.join(names)}")
+
+
+def write_results(rows: list[Row], path: Path) -> str:
     text = ["# The paper's Tables 2 and 3, reproduced", "",
-            f"Made by `{command_line}` in one or more goes (offline: scenario and plan by the real commands, the planned flight "
-            "rendered at 4K with exact poses and scanned by the scanner core; see `sitl/bench_paper.py`).", "",
+            f"Made by `{command_for(rows)}` (offline: scenario and plan by the real commands, the planned flight "
+            "rendered at 4K with exact poses and scanned by the scanner core; see `sitl/bench_paper.py`). "
+            "Indoor presets above 34 products do not fit `missions/hall.geojson` and use the demo yard "
+            "with an indoor floor.", "",
             "Accuracy is the paper's metric: the share of detected products within 2 cm of the truth, after "
             "the best rigid alignment of the twin's metric layout.", ""]
     for env, title in (("indoor", "Table 2 — indoor"), ("outdoor", "Table 3 — outdoor")):
@@ -192,11 +210,10 @@ def write_results(rows: list[Row], path: Path, command_line: str) -> str:
     return body
 
 
-def run_bench(presets: list[tuple[str, int]], out: Path, results: Path, seed: int, show_progress: bool,
-              command_line: str) -> str:
+def run_bench(presets: list[tuple[str, int]], out: Path, results: Path, seed: int, show_progress: bool) -> str:
     """Run `presets`; the tables hold them and any other preset already run in `out`."""
     for environment, products in presets:
         log.info("preset %s-%d", environment, products)
         run_preset(environment, products, out, seed, show_progress)
-        write_results(stored_rows(out), results, command_line)  # progress survives an interrupted run
-    return write_results(stored_rows(out), results, command_line)
+        write_results(stored_rows(out), results)  # progress survives an interrupted run
+    return write_results(stored_rows(out), results)

@@ -70,14 +70,12 @@ def parse_presets(text: str) -> list[tuple[str, int]]:
 
 
 def run_bench_cmd(args: argparse.Namespace) -> int:
-    import shlex
     import sys
 
     from sitl.bench_paper import run_bench
 
     presets = parse_presets(args.presets)
-    line = "yard-sitl bench-paper" + ("" if args.presets == "all" else f" --presets {shlex.quote(args.presets)}")
-    print(run_bench(presets, args.out, args.results, args.seed, not args.no_progress, line), end="")
+    print(run_bench(presets, args.out, args.results, args.seed, not args.no_progress), end="")
     print(f"written {args.results}", file=sys.stderr)
     return 0
 

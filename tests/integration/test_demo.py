@@ -63,3 +63,29 @@ def test_demo_flies_two_sorties_and_scans_every_product(tmp_path: Path) -> None:
     assert metrics["detected"] == 5 and metrics["relations_judged"] > 0
     for name in ("plan.json", "preview.png", "eval.md", "logs/vehicle.log", "logs/scanner.log", "logs/fly.log"):
         assert (out / name).exists(), name
+
+
+@pytest.mark.parametrize(("speed_m_s", "footprint_m", "max_fps", "factor"), [
+    (5.0, 4.32, 8.0, 2.3),   # the demo's default camera: 8 fps allow F = 2.3
+    (5.0, 4.32, 1.0, 1.0),   # never slower than real time
+    (1.0, 60.0, 100.0, 50.0),  # capped
+])
+def test_speed_factor_keeps_the_ground_under_a_third_of_the_footprint(speed_m_s, footprint_m, max_fps, factor) -> None:
+    from sitl.demo import choose_speed_factor, required_fps
+
+    f = choose_speed_factor(speed_m_s, footprint_m, max_fps)
+    assert f == pytest.approx(factor)
+    fps = required_fps(f, speed_m_s, footprint_m)
+    assert f * speed_m_s / fps == pytest.approx(footprint_m / 3)
+    assert fps <= max(max_fps, required_fps(1.0, speed_m_s, footprint_m)) + 1e-9
+
+
+def test_bench_presets_parse_and_bad_ones_are_refused() -> None:
+    from sitl.cli_demo import parse_presets
+    from sitl.errors import ScenarioError
+
+    assert parse_presets("indoor-5,outdoor-98") == [("indoor", 5), ("outdoor", 98)]
+    assert len(parse_presets("all")) == 10 and len(parse_presets("outdoor")) == 5
+    for bad in ("indoor-6", "bogus", ""):
+        with pytest.raises(ScenarioError):
+            parse_presets(bad)
