@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/scanner_bench.py [--frames 6] [--repeats 3] [--json out.json]
 
 Ours: the full per-frame path (grey, decode, rings, Algorithm 2, relations, trust-graph
-update) on one core. Baseline (the paper, Sect. 2): grey → Gaussian blur → adaptive
+update) on one core, in the pipeline's default mode (zxing on candidate regions, see
+`scanner.decode.find_tags`); the pass column counts each frame's first decode pass. One
+extra set feeds the 4 px/module 4K frames as BGR, to include the grey conversion. Baseline (the paper, Sect. 2): grey → Gaussian blur → adaptive
 threshold → pyzbar on the whole frame, plus HoughCircles on the whole frame with the
 paper's parameters; the 4K Hough runs on a 2× downscaled frame (at full size it takes
 tens of seconds), which flatters the baseline. Needs libzbar0 for the baseline.
@@ -150,6 +152,9 @@ def main() -> int:
 
     sets = {f"4K @ {m:g} px/module": frames_for(3840, 2160, m, args.frames) for m in args.module_px_4k}
     sets.update({f"1080p @ {m:g} px/module": frames_for(1920, 1080, m, args.frames) for m in args.module_px_1080})
+    if 4.0 in args.module_px_4k:
+        sets["4K @ 4 px/module, BGR input"] = [(np.dstack([img, img, img]), drawn)
+                                              for img, drawn in sets["4K @ 4 px/module"]]
     report: dict = {"cores": 1, "frames_per_set": args.frames, "repeats": args.repeats}
     for name, frames in sets.items():
         report[name] = {"ours": run_ours(frames, args.repeats)}
@@ -166,6 +171,8 @@ def main() -> int:
     if not args.no_baseline:
         try:
             for name, frames in sets.items():
+                if "BGR" in name:
+                    continue
                 report[name]["baseline"] = run_baseline(frames[:2], 2 if name.startswith("4K") else 1)
         except ImportError as exc:
             baseline_note = f"baseline skipped: pyzbar/libzbar0 unavailable ({exc})"

@@ -1,31 +1,40 @@
 """QR decoding: a pluggable `Decoder` Protocol, the zxing-cpp backend, an optional pyzbar one,
 and `find_tags`, the multi-pass strategy that makes 4K frames cheap.
 
-Strategy (measured on 4K frames with 20 tags; see benchmarks/scanner_bench.py):
+zxing-cpp on a whole 4K frame costs ~32 ms even restricted to QR without rotation,
+downscale or inversion search (61 ms with the library's defaults), so by default
+(`DecodeConfig.candidates`, frames ≥ 1280 px wide) it reads regions only (measured on
+composed 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 
-1. Decode a 2× downscaled grey copy (~4 ms instead of ~35 ms at full resolution). Measured
-   on 10 composed 4K frames of 20 tags at random rotations, the downscaled pass alone finds
-   200/200 at 6 px/module, 198/200 at 5 and 5.5, 187/200 at 4.5 and 188/200 at 4, so the
-   pipeline uses it only while the previous frame's smallest module was ≥ 6 px. Between 4.5
-   and 6 px/module it decodes a 1.5× (bilinear) copy instead: 160/160 at 5 px/module,
-   200/200 at 4.5, but 198/200 at 4 (so not below 4.5), in ~10 ms against ~32 ms at full
-   resolution.
-2. Refine hits on a full-resolution view around them: decode the small region again for
-   exact corners (a view, not a copy, of the frame). The pipeline does this only for tags
-   without a ring, since a ring's centre is the product's position (Algorithm 2).
-3. Fallback passes only where a symbol was located but not decoded (`RawCode.valid` is
-   False): CLAHE, histogram equalisation, and blur plus adaptive threshold (the paper's
-   preprocessing), on that region only.
-4. A full-resolution pass when the downscaled pass found nothing, or when the caller says
-   tags may be small (`module_px_hint` below `MIN_MODULE_PX_FOR_DOWNSCALE`; the pipeline
-   feeds back the smallest module size of the previous frame).
+1. Candidate regions (`candidate_boxes`, ~1 ms on 4K): on the frame at 1/4 scale, each
+   pixel's score is the smallest local grey range within 13 px; a symbol keeps its print
+   contrast there while edges, rings, grain and noise do not. Blobs above a threshold that
+   adapts to the frame's texture become boxes (~3 tag sides for a ringed tag).
+2. Each box is decoded as a full-resolution view; while the previous frame's smallest
+   module was ≥ 3.8 px, on the 2× copy first (a quarter of the work; 106/120 tags read
+   there at 4 px/module, 112/120 at 5), and again at full resolution unless the codes
+   found explain the whole box (`explains`). A box in which a symbol was located but not
+   read is decoded again grown by a quarter.
+3. If the boxes cover more than 80 % of the frame, whole frames are cheaper: the earlier
+   strategy, at the scale the module hint allows — a 2× downscaled copy from 5.8 px/module
+   (the 2× pass alone finds 200/200 at 6 px/module, 198/200 at 5, 188/200 at 4), a 1.5×
+   (bilinear) copy from 4.4 px/module (200/200 at 4.5), else full resolution.
+4. Fallback passes only where a symbol was located but not decoded (`RawCode.valid` is
+   False): zxing's global-histogram binariser, then CLAHE, histogram equalisation, and
+   blur plus adaptive threshold (the paper's preprocessing), on that region only.
+5. A full-resolution pass when nothing was decoded (`full_res_if_empty`), or always
+   (`thorough`, the offline `detect`).
+
+Codes read on a downscaled copy get exact corners later (`refine_code`, or the pipeline's
+sub-pixel corners on the full-resolution frame).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -42,6 +51,7 @@ CANDIDATE_TOP_SHARE = 0.5  # ... but at most half the frame's best score (tags c
 CANDIDATE_MARGIN_PX = 12  # full-resolution margin around a region (quiet zone for the finder scan)
 EXPLAINED_SIDES = 1.45  # a box within this many tag sides of a 2×-decoded code holds nothing else
 CANDIDATE_MAX_AREA = 0.8  # above this share of the frame, one whole-frame pass is cheaper
+MIN_MODULE_PX_FOR_HALF_BOXES = 3.8  # 4 px/module nominal, less 5 %: boxes go to the 2× copy first
 MIN_MODULE_PX_FOR_DOWNSCALE = 5.8  # 6 px/module nominal, less the decoder's ~3 % side error
 MIN_MODULE_PX_FOR_THIRD = 4.4  # 1.5× downscale from 4.5 px/module nominal
 FULL_RES_WIDTH_PX = 2560  # frames narrower than this are decoded at full resolution
@@ -88,8 +98,15 @@ class ZxingDecoder:
                         try_invert=try_invert, return_errors=return_errors)
 
     def decode(self, gray: np.ndarray) -> list[RawCode]:
+        return self._decode(gray, self._kw)
+
+    def decode_global(self, gray: np.ndarray) -> list[RawCode]:
+        """`decode` with zxing's global-histogram binariser (a fallback for small regions)."""
+        return self._decode(gray, {**self._kw, "binarizer": self._zx.Binarizer.GlobalHistogram})
+
+    def _decode(self, gray: np.ndarray, kw: dict) -> list[RawCode]:
         out = []
-        for b in self._zx.read_barcodes(gray, **self._kw):
+        for b in self._zx.read_barcodes(gray, **kw):
             p = b.position
             corners = _corners([(p.top_left.x, p.top_left.y), (p.top_right.x, p.top_right.y),
                                 (p.bottom_right.x, p.bottom_right.y), (p.bottom_left.x, p.bottom_left.y)])
@@ -203,6 +220,15 @@ def _decode_region(decoder: Decoder, gray: np.ndarray, centre: Point, half_px: f
         if found:
             return found
     if variants:
+        # zxing's global-histogram binariser suits one symbol in a small region, where its
+        # local 8 px-block binariser can fail on rain streaks or damage (measured on
+        # `yard-sitl` renders: read 2 of 2 such symbols the other passes missed).
+        global_decode = getattr(decoder, "decode_global", None)
+        if global_decode is not None:
+            found = [FoundCode(c.text, _shift(c.corners_px, x0, y0), "global", c.modules)
+                     for c in global_decode(region) if c.valid]
+            if found:
+                return found
         for name, img in _preprocessed(np.ascontiguousarray(region)):
             found = [FoundCode(c.text, _shift(c.corners_px, x0, y0), name, c.modules)
                  for c in decoder.decode(img) if c.valid]
@@ -253,8 +279,8 @@ def candidate_boxes(quarter: np.ndarray, width_px: int, height_px: int) -> list[
     low; the core of a symbol of ≥ 2.5 px/module keeps its contrast). The threshold adapts
     to the frame: 1.5 × its 90th-percentile score (textured ground raises it, a dark frame
     lowers it), at most half its best score, at least 24 grey levels. Each blob above it
-    gives a box grown back by the erosion (more for large blobs) and `CANDIDATE_MARGIN_PX`; overlapping boxes are
-    merged. Measured margins (tag score / threshold): ≥ 4× on composed frames, ≥ 1.4× on
+    gives a box grown back by the erosion (more for large blobs) and `CANDIDATE_MARGIN_PX`;
+    overlapping boxes are merged. Measured margins (tag score / threshold): ≥ 4× on composed frames, ≥ 1.4× on
     `yard-sitl` outdoor, glare and low-light renders (tags score 37 where the threshold is 24,
     and 158 where the ground's texture sets it to ~115). ~1 ms on 4K.
     """
@@ -275,29 +301,30 @@ def candidate_boxes(quarter: np.ndarray, width_px: int, height_px: int) -> list[
         x, y, bw, bh = cv2.boundingRect(c)
         # Back by the erosion, plus 25 % of a blob's size beyond 32 px (≥ 7 px/module): there
         # the finder patterns' uniform cores score low and the erosion eats into the corners.
-        grow = CANDIDATE_ERODE_PX // 2 + 1 + int(math.ceil(0.25 * max(0, max(bw, bh) - 32)))
+        grow = CANDIDATE_ERODE_PX // 2 + 1 + math.ceil(0.25 * max(0, max(bw, bh) - 32))
         boxes.append((max(0, int((x - grow) * fx) - margin), max(0, int((y - grow) * fy) - margin),
-                      min(width_px, int(math.ceil((x + bw + grow) * fx)) + margin),
-                      min(height_px, int(math.ceil((y + bh + grow) * fy)) + margin)))
+                      min(width_px, math.ceil((x + bw + grow) * fx) + margin),
+                      min(height_px, math.ceil((y + bh + grow) * fy) + margin)))
     return merge_boxes(boxes)
 
 
 def merge_boxes(boxes: Sequence[Box]) -> list[Box]:
-    """Union overlapping boxes until none overlap (a symbol split over two boxes is decoded whole)."""
+    """Union overlapping boxes until none overlap (a symbol split over two boxes is decoded
+    whole); boxes that only touch stay apart. Sorted by (x0, y0, x1, y1)."""
     out = sorted(boxes)
     merged = True
     while merged:
         merged = False
-        result: list[Box] = []
-        for b in out:
-            for i, a in enumerate(result):
-                if b[0] < a[2] and a[0] < b[2] and b[1] < a[3] and a[1] < b[3]:
-                    result[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+        result: list[list[int]] = []
+        for bx0, by0, bx1, by1 in out:
+            for a in result:
+                if bx0 < a[2] and a[0] < bx1 and by0 < a[3] and a[1] < by1:
+                    a[0], a[1], a[2], a[3] = min(a[0], bx0), min(a[1], by0), max(a[2], bx1), max(a[3], by1)
                     merged = True
                     break
             else:
-                result.append(b)
-        out = result
+                result.append([bx0, by0, bx1, by1])
+        out = sorted((a[0], a[1], a[2], a[3]) for a in result)
     return out
 
 
@@ -307,14 +334,15 @@ def box_area_px(box: Box) -> int:
 
 def explains(box: Box, codes: Sequence[RawCode]) -> bool:
     """Whether the codes decoded in `box` account for all of it: the box lies within
-    `EXPLAINED_SIDES` (1.45) of some code's centre on every side (plus the box's growth and margin).
+    `EXPLAINED_SIDES` (1.45) tag sides of some code's centre on every side, plus the box's
+    growth and margin.
 
-    A single tag's box (quiet zone, a ring of up to ~1.2 sides) stays within ~1.15 sides
-    (measured at 4–8 px/module). Another symbol in the box reaches further: plates cannot
-    overlap, so its core extends ≥ 0.98 + 0.5 sides from the decoded centre along one axis.
-    So a box the codes do not explain may
-    hide a symbol the 2× copy could not read, and is decoded again at full resolution (a
-    larger ring costs time, not tags).
+    Another symbol in the box would reach further: plates cannot overlap, so its core
+    extends ≥ 0.98 + 0.5 sides from the decoded centre along one axis. So a box the codes
+    do not explain may hide a symbol the 2× copy could not read, and is decoded again at
+    full resolution. A ringed tag's box often fails the test too (its ring and the merged
+    ring fragments reach ~1.4–2 sides): that costs time, not tags (at 4–6 px/module about
+    one box in eight is decoded twice).
     """
     if not codes:
         return False
@@ -331,9 +359,10 @@ def uses_candidates(width_px: int, config: DecodeConfig) -> bool:
 
 
 def factor_ok(half: np.ndarray | None, width_px: int, module_px_hint: float | None) -> bool:
-    """Whether candidate boxes are decoded on the 2× copy `half` first (modules ≥ 5.8 px)."""
+    """Whether candidate boxes are decoded on the 2× copy `half` first (the last frame's
+    smallest module ≥ `MIN_MODULE_PX_FOR_HALF_BOXES`)."""
     return half is not None and half.shape[1] * 2 == width_px and module_px_hint is not None and \
-        module_px_hint >= MIN_MODULE_PX_FOR_DOWNSCALE
+        module_px_hint >= MIN_MODULE_PX_FOR_HALF_BOXES
 
 
 def _decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], half: np.ndarray | None,
@@ -380,13 +409,14 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
               quarter: np.ndarray | None = None) -> tuple[list[FoundCode], list[str]]:
     """All QR symbols in the full-resolution grey `gray`, with full-resolution corners.
 
-    With `uses_candidates(...)` (frames ≥ 1280 px wide, automatic scale), zxing runs only on
-    full-resolution views of `candidate_boxes` (pass "roi"), unless those cover more than
-    half the frame (then one whole-frame pass, "full"). `quarter` may carry the frame at
-    1/4 scale. Otherwise `small` may carry the frame already downscaled by
-    `decode_factor(...)`. In every mode, a frame where nothing decoded gets a whole-frame
-    pass (`full_res_if_empty`). Returns the codes (deduplicated by position) and the names
-    of the passes that ran.
+    With `uses_candidates(...)` (frames ≥ 1280 px wide, automatic scale), zxing reads only
+    the `candidate_boxes` (pass "roi", or "roi-half" when they go to the 2× copy `small`
+    first), unless those cover more than 80 % of the frame; then, as without candidates,
+    whole frames at `decode_factor(...)` ("downscale2", "downscale1.5" or "full"). `small`
+    may carry the frame downscaled 2× (or by `decode_factor(...)` without candidates),
+    `quarter` the frame at 1/4 scale. In every mode, a frame where nothing decoded gets a
+    whole-frame pass (`full_res_if_empty`). Returns the codes (deduplicated by position)
+    and the names of the passes that ran.
     """
     h, w = gray.shape[:2]
     roi_mode = uses_candidates(w, config)

@@ -118,12 +118,16 @@ def relate(detections: Sequence[Detection], heading_deg: float | None, tau_px: f
     """
     frame: FrameKind = "image" if heading_deg is None else "north-up"
     pts = np.array([d.position_px for d in detections], dtype=np.float64).reshape(-1, 2)
+    # Plain floats: per-pair numpy indexing costs more than the arithmetic.
+    xy = pts.tolist()
+    metric = ground_m.tolist() if ground_m is not None else None
+    finite = np.isfinite(ground_m).all(axis=1).tolist() if ground_m is not None else None
     out = []
     for i, j in neighbour_pairs(pts, k):
-        dx, dy = float(pts[j, 0] - pts[i, 0]), float(pts[j, 1] - pts[i, 1])
+        dx, dy = xy[j][0] - xy[i][0], xy[j][1] - xy[i][1]
         off = back = None
-        if ground_m is not None and np.isfinite(ground_m[[i, j]]).all():
-            ox, oy = float(ground_m[j, 0] - ground_m[i, 0]), float(ground_m[j, 1] - ground_m[i, 1])
+        if metric is not None and finite is not None and finite[i] and finite[j]:
+            ox, oy = metric[j][0] - metric[i][0], metric[j][1] - metric[i][1]
             off, back = (ox, oy), (-ox, -oy)
         if off is not None and scale_m_px:
             cx, cy = off[0] / scale_m_px, -off[1] / scale_m_px
@@ -297,15 +301,17 @@ def _tag(code: FoundCode, gray: np.ndarray | None = None) -> tuple[Tag, bool]:
     exact = False
     if gray is not None and module >= 2.0:
         tl, tr, _, bl = code.corners_px
-        pts = np.array([tl, tr, bl], np.float32).reshape(-1, 1, 2)
         win = max(2, int(round(0.8 * module)))
         h, w = gray.shape[:2]
-        if pts[:, 0, 0].min() > win + 1 and pts[:, 0, 1].min() > win + 1 and \
-                pts[:, 0, 0].max() < w - win - 2 and pts[:, 0, 1].max() < h - win - 2:
-            ref = cv2.cornerSubPix(gray, pts.copy(), (win, win), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
-            if np.all(np.hypot(*(ref - pts.reshape(-1, 2)).T) < 0.75 * module):
-                centre = (float(ref[1, 0] + ref[2, 0]) / 2.0, float(ref[1, 1] + ref[2, 1]) / 2.0)
-                refined = 0.5 * float(np.hypot(*(ref[1] - ref[0])) + np.hypot(*(ref[2] - ref[0])))
+        xs, ys = (tl[0], tr[0], bl[0]), (tl[1], tr[1], bl[1])
+        if min(xs) > win + 1 and min(ys) > win + 1 and max(xs) < w - win - 2 and max(ys) < h - win - 2:
+            pts = np.array([tl, tr, bl], np.float32).reshape(-1, 1, 2)
+            start = pts.reshape(-1, 2).tolist()
+            ref = cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2).tolist()
+            # plain floats: numpy on three points costs more than the arithmetic
+            if all(math.dist(r, p) < 0.75 * module for r, p in zip(ref, start)):
+                centre = ((ref[1][0] + ref[2][0]) / 2.0, (ref[1][1] + ref[2][1]) / 2.0)
+                refined = 0.5 * (math.dist(ref[1], ref[0]) + math.dist(ref[2], ref[0]))
                 if abs(refined - side) < 0.05 * side:
                     side, exact = refined, True
     return Tag(code.text, code.corners_px, centre, side, side / code.modules), exact

@@ -11,9 +11,9 @@ pass anyway).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from statistics import median
-from typing import Mapping, Sequence
 
 from .decode import Box
 from .model import Point

@@ -20,7 +20,6 @@ import json
 import logging
 import os
 import re
-import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -29,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from planner.atomic_io import write_bytes_atomic
 from scanner.errors import BadParameter
 
 log = logging.getLogger(__name__)
@@ -97,23 +97,6 @@ def redact_url(url: str) -> str:
     return f"{scheme}://{host}{slash}{path.split('?', 1)[0]}"
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` via a temp file in the same folder, fsync and `os.replace`."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 class Outbox:
     """A folder of payloads waiting for upload, oldest first."""
 
@@ -132,7 +115,7 @@ class Outbox:
         seq = int(OUTBOX_NAME.match(files[-1].name).group(1)) + 1 if files else 1
         label = re.sub(r"[^a-z0-9-]+", "-", reason.lower()).strip("-") or "twin"
         path = self.folder / f"{seq:08d}-{label[:40]}.json"
-        write_atomic(path, body)
+        write_bytes_atomic(path, body)
         return path
 
 

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.atomic_io import write_json_atomic, write_text_atomic
 from sitl.errors import DemoError
 
 log = logging.getLogger(__name__)
@@ -142,9 +143,9 @@ def run_preset(environment: str, products: int, out: Path, seed: int, show_progr
     twin, frames, ms = fly_offline(workdir, environment, seed, show_progress)
     e = evaluate(twin, read_scenario(workdir / "scenario.json"), label=f"{environment}-{products}")
     metrics = to_json(e)
-    (workdir / "eval.json").write_text(json.dumps(metrics, indent=1))
+    write_json_atomic(workdir / "eval.json", metrics)
     row = Row(environment, products, metrics, frames, time.monotonic() - started, ms)
-    (workdir / ROW_NAME).write_text(json.dumps(asdict(row), indent=1))
+    write_json_atomic(workdir / ROW_NAME, asdict(row))
     return row
 
 
@@ -203,10 +204,7 @@ def write_results(rows: list[Row], path: Path) -> str:
                     "(mean; pipeline and graph update, rendering excluded). Each preset is rendered under the "
                     "condition preset of its name (`indoor` or `outdoor`).")
     body = "\n".join(text) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(body, encoding="utf-8")
-    tmp.replace(path)
+    write_text_atomic(path, body)
     return body
 
 

@@ -211,20 +211,17 @@ def load_json(path: Path, what: str) -> Any:
 
 
 def plan_camera(plan: dict[str, Any]) -> tuple[float, float, int, int]:
-    """(speed_m_s, along-track footprint at the tags' plane in m, image_w_px, image_h_px) from plan.json.
+    """(speed_m_s, along-track footprint in m, image_w_px, image_h_px) from plan.json.
 
-    The footprint is the image height on the ground (the camera's long side lies across
-    track), shrunk to the plane of the stack tops, which is nearer the lens than the ground.
+    plan.json gives the footprint at the stack tops (the tags' plane, where it is smallest);
+    along track is the image height, since the camera's long side lies across track.
     """
     try:
         cam = plan["camera"]
         w, h = (int(v) for v in cam["image_px"])
-        speed = float(plan["speed_m_s"])
-        altitude_m = float(plan["altitude_m"])
-        tag_height_m = float((plan.get("tag") or {}).get("height_m") or 0.0)
         along_m = float(cam["footprint_h_m"] if cam.get("long_side", "across-track") == "across-track"
                         else cam["footprint_w_m"])
-        return speed, along_m * (altitude_m - tag_height_m) / altitude_m, w, h
+        return float(plan["speed_m_s"]), along_m, w, h
     except (KeyError, TypeError, ValueError) as exc:
         raise DemoError(f"plan.json lacks the camera block the demo needs ({exc})") from None
 

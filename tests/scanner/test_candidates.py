@@ -14,8 +14,16 @@ import math
 import numpy as np
 import pytest
 
-from scanner.decode import (CANDIDATE_MAX_AREA, DecodeConfig, ZxingDecoder, candidate_boxes, downscaled, explains,
-                            find_tags, merge_boxes)
+from scanner.decode import (
+    CANDIDATE_MAX_AREA,
+    DecodeConfig,
+    ZxingDecoder,
+    candidate_boxes,
+    downscaled,
+    explains,
+    find_tags,
+    merge_boxes,
+)
 from scanner.model import RawCode
 from scanner.pipeline import Pipeline, PipelineConfig
 
@@ -134,3 +142,24 @@ def test_small_tag_beside_a_large_one_on_the_half_resolution_path() -> None:
     by_text = {c.text: c for c in codes}
     assert sorted(by_text) == ["SB-BIG", "SB-SMALL"]
     assert by_text["SB-SMALL"].pass_name == "roi"
+
+
+class _LocalFailsDecoder:
+    """A fake whose local binariser only locates the symbol; the global one reads it."""
+
+    name = "fake"
+
+    def decode(self, gray: np.ndarray) -> list[RawCode]:
+        h, w = gray.shape[:2]
+        return [RawCode("", ((w * 0.3, h * 0.3), (w * 0.7, h * 0.3), (w * 0.7, h * 0.7), (w * 0.3, h * 0.7)), False)]
+
+    def decode_global(self, gray: np.ndarray) -> list[RawCode]:
+        h, w = gray.shape[:2]
+        return [RawCode("SB-G", ((w * 0.3, h * 0.3), (w * 0.7, h * 0.3), (w * 0.7, h * 0.7), (w * 0.3, h * 0.7)))]
+
+
+def test_located_symbol_gets_the_global_binariser_before_preprocessing() -> None:
+    img, _ = grid_scene(1920, 1080, 3, 5.0, seed=2)
+    codes, passes = find_tags(img, _LocalFailsDecoder(), DecodeConfig(full_res_if_empty=False), None)
+    assert passes == ["roi", "fallback"]
+    assert {c.pass_name for c in codes} == {"global"} and {c.text for c in codes} == {"SB-G"}

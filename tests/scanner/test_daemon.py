@@ -23,7 +23,8 @@ from scanner.daemon import Daemon, DaemonConfig, pose_for
 from scanner.mavlink_io import import_mavutil
 from scanner.model import Detection, FrameResult, Pose, Provenance, Tag
 from scanner.telemetry import FlightLogIndex, MissionState
-from scanner.upload import Uploader, write_atomic
+from planner.atomic_io import write_bytes_atomic
+from scanner.upload import Uploader
 from scanner.video_io import open_source
 from tests.scanner.test_upload import Warehouse
 
@@ -77,7 +78,7 @@ class FakeCore:
 
 
 def write_json(path: Path, twin: dict[str, Any]) -> None:
-    write_atomic(path, json.dumps(twin).encode())
+    write_bytes_atomic(path, json.dumps(twin).encode())
 
 
 def frames_folder(folder: Path, values: list[int | None]) -> Path:

@@ -52,6 +52,7 @@ def test_lighting(gain: float, offset: float, gradient: float) -> None:
 def test_4k_fast_path_twenty_tags(pipeline: Pipeline) -> None:
     img, drawn = grid_scene(3840, 2160, 20, 5.0, seed=1)
     pipeline.module_px_hint = None
+    pipeline.tracks = ()
     r = pipeline.process_frame(img)
     _check(r, drawn)
     assert r.decode_passes == ("roi",)  # candidate regions only: no whole-frame pass
