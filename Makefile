@@ -4,6 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
+# `make demo` is the whole system on the simulator: vehicle + camera stream, plan, fly, scan, eval.
 .PHONY: install test demo bench clean
 
 install: $(STAMP)
@@ -18,7 +19,7 @@ test: install
 	$(BIN)/python -m pytest -q
 
 demo: install
-	$(BIN)/yard-plan plan missions/demo-yard.geojson -o out/demo
+	$(BIN)/yard-sitl demo
 
 bench: install
 	$(BIN)/python benchmarks/plan_bench.py

@@ -23,12 +23,13 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from pymavlink import mavutil
+# The v2 dialect module directly: importing mavutil here would fix the whole process's
+# pymavlink to MAVLink 1 before the scanner's reader could ask for MAVLink 2.
+from pymavlink.dialects.v20 import common as mav
 
 from planner.frame import LocalFrame
 from planner.model import XY, Sortie
 
-mav = mavutil.mavlink
 
 MISSION_SEQ_OFFSET = 2
 DEFAULT_ACCEPTANCE_RADIUS_M = 1.0

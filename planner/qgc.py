@@ -14,11 +14,12 @@ import math
 import os
 from typing import Any, Sequence
 
-from pymavlink import mavutil
+# The v2 dialect module directly: importing mavutil here would fix the whole process's
+# pymavlink to MAVLink 1 before the scanner's reader could ask for MAVLink 2.
+from pymavlink.dialects.v20 import common as mav
 
 from planner.mission import MissionItem
 
-mav = mavutil.mavlink
 
 
 def _num(v: float) -> float | None:

@@ -7,12 +7,12 @@ downscale or inversion search (61 ms with the library's defaults), so by default
 composed 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 
 1. Candidate regions (`candidate_boxes`, ~1 ms on 4K): on the frame at 1/4 scale, each
-   pixel's score is the smallest local grey range within 13 px; a symbol keeps its print
-   contrast there while edges, rings, grain and noise do not. Blobs above a threshold that
+   pixel's score is the smallest local grey range over a 15 px square; a symbol keeps its
+   print contrast there while edges, rings, grain and noise do not. Blobs above a threshold that
    adapts to the frame's texture become boxes (~3 tag sides for a ringed tag).
 2. Each box is decoded as a full-resolution view; while the previous frame's smallest
-   module was ≥ 3.8 px, on the 2× copy first (a quarter of the work; 106/120 tags read
-   there at 4 px/module, 112/120 at 5), and again at full resolution unless the codes
+   module was ≥ 3.8 px, on the 2× copy first (a quarter of the work; 114/120 tags read
+   there at 4 px/module, 118/120 at 5), and again at full resolution unless the codes
    found explain the whole box (`explains`). A box in which a symbol was located but not
    read is decoded again grown by a quarter.
 3. If the boxes cover more than 80 % of the frame, whole frames are cheaper: the earlier
@@ -44,7 +44,7 @@ from .model import Point, RawCode
 
 CANDIDATE_MIN_WIDTH_PX = 1280  # narrower frames are decoded whole (a 720p frame takes ~3 ms)
 CANDIDATE_GRADIENT_PX = 7  # local grey range window, in quarter-resolution pixels (28 px)
-CANDIDATE_ERODE_PX = 13  # drops thin high-range bands (ring strokes, plate edges); a tag core survives
+CANDIDATE_ERODE_PX = 15  # drops thin high-range bands (ring strokes, plate edges); a tag core survives
 CANDIDATE_MIN_CONTRAST = 24.0  # grey levels; zxing's binariser needs a local range of ~24 anyway
 CANDIDATE_P90_GAIN = 1.5  # threshold = 1.5 × the frame's 90th-percentile score (the ground's texture) ...
 CANDIDATE_TOP_SHARE = 0.5  # ... but at most half the frame's best score (tags covering > 10 % of it)
@@ -221,8 +221,7 @@ def _decode_region(decoder: Decoder, gray: np.ndarray, centre: Point, half_px: f
             return found
     if variants:
         # zxing's global-histogram binariser suits one symbol in a small region, where its
-        # local 8 px-block binariser can fail on rain streaks or damage (measured on
-        # `yard-sitl` renders: read 2 of 2 such symbols the other passes missed).
+        # local block binariser can fail on rain streaks or damage (`yard-sitl` renders).
         global_decode = getattr(decoder, "decode_global", None)
         if global_decode is not None:
             found = [FoundCode(c.text, _shift(c.corners_px, x0, y0), "global", c.modules)
@@ -275,14 +274,14 @@ def candidate_boxes(quarter: np.ndarray, width_px: int, height_px: int) -> list[
     A symbol has dark and light modules within every ~7 modules, so its grey range (max − min)
     over a 7 px (28 full-resolution px) window stays near the print contrast everywhere
     inside it, also after the 4× area averaging. The score of a pixel is the lowest range
-    within 13 px of it (an erosion: ring strokes, plate and bar edges, grain and noise score
-    low; the core of a symbol of ≥ 2.5 px/module keeps its contrast). The threshold adapts
+    over the 15 px square around it (an erosion: ring strokes, plate and bar edges, grain
+    and noise score low; the core of a symbol of ≥ 2.5 px/module keeps its contrast). The threshold adapts
     to the frame: 1.5 × its 90th-percentile score (textured ground raises it, a dark frame
     lowers it), at most half its best score, at least 24 grey levels. Each blob above it
     gives a box grown back by the erosion (more for large blobs) and `CANDIDATE_MARGIN_PX`;
-    overlapping boxes are merged. Measured margins (tag score / threshold): ≥ 4× on composed frames, ≥ 1.4× on
-    `yard-sitl` outdoor, glare and low-light renders (tags score 37 where the threshold is 24,
-    and 158 where the ground's texture sets it to ~115). ~1 ms on 4K.
+    overlapping boxes are merged. Measured margins (tag score vs threshold): composed frames
+    ≥ 143 vs 24, dark (gain 0.25) 46 vs 24; `yard-sitl` renders: low-light 35 vs 24,
+    outdoor 157 vs ≤ 137 (the ground's texture). ~1 ms on 4K.
     """
     # Grey erosion of the range map = the binary erosion of every thresholded mask at once.
     score = cv2.erode(cv2.morphologyEx(quarter, cv2.MORPH_GRADIENT, _GRADIENT_KERNEL), _ERODE_KERNEL)
@@ -299,9 +298,9 @@ def candidate_boxes(quarter: np.ndarray, width_px: int, height_px: int) -> list[
     boxes = []
     for c in contours:
         x, y, bw, bh = cv2.boundingRect(c)
-        # Back by the erosion, plus 25 % of a blob's size beyond 32 px (≥ 7 px/module): there
+        # Back by the erosion, plus 35 % of a blob's size beyond 24 px (≥ 6.5 px/module): there
         # the finder patterns' uniform cores score low and the erosion eats into the corners.
-        grow = CANDIDATE_ERODE_PX // 2 + 1 + math.ceil(0.25 * max(0, max(bw, bh) - 32))
+        grow = CANDIDATE_ERODE_PX // 2 + 1 + math.ceil(0.35 * max(0, max(bw, bh) - 24))
         boxes.append((max(0, int((x - grow) * fx) - margin), max(0, int((y - grow) * fy) - margin),
                       min(width_px, math.ceil((x + bw + grow) * fx) + margin),
                       min(height_px, math.ceil((y + bh + grow) * fy) + margin)))
@@ -340,9 +339,9 @@ def explains(box: Box, codes: Sequence[RawCode]) -> bool:
     Another symbol in the box would reach further: plates cannot overlap, so its core
     extends ≥ 0.98 + 0.5 sides from the decoded centre along one axis. So a box the codes
     do not explain may hide a symbol the 2× copy could not read, and is decoded again at
-    full resolution. A ringed tag's box often fails the test too (its ring and the merged
-    ring fragments reach ~1.4–2 sides): that costs time, not tags (at 4–6 px/module about
-    one box in eight is decoded twice).
+    full resolution. Some single tags' boxes fail the test too (ring fragments merged into
+    the box): that costs time, not tags (measured at 4 and 5 px/module: 114 and 118 of 120
+    tags read on the 2× copy, the rest and the empty boxes read again at full resolution).
     """
     if not codes:
         return False
@@ -384,6 +383,11 @@ def _decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], half
             # symbol's score), so decode a box grown by a quarter once more.
             x0, y0, x1, y1 = grown_box(box, 0.25, gray.shape)
             codes = decoder.decode(gray[y0:y1, x0:x1])
+            global_decode = getattr(decoder, "decode_global", None)
+            if global_decode is not None and any(not c.valid for c in codes):
+                # still unread: the whole box under the global binariser (the located
+                # quad of a half-read symbol is often too small for the region fallback)
+                codes = codes + [c for c in global_decode(gray[y0:y1, x0:x1]) if c.valid]
         absorb([RawCode(c.text, _shift(c.corners_px, x0, y0), c.valid, c.modules) for c in codes], 1.0, "roi")
 
 

@@ -203,7 +203,7 @@ class Pipeline:
         h, w = gray.shape[:2]
         quarter = None
         if uses_candidates(w, cfg.decode):
-            # One 2× and one 4× area-averaged copy (~0.6 ms on 4K): the candidate map and
+            # One 2× and one 4× area-averaged copy (~1 ms on 4K): the candidate map and
             # the ring search's pyramid levels.
             factor = 2.0
             small = downscaled(gray, 2)

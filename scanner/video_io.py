@@ -17,6 +17,7 @@ frame is processed) unless `pace_fps` makes them behave like a camera.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import time
@@ -37,6 +38,25 @@ LIVE_SCHEMES = ("http://", "https://", "rtsp://", "rtsps://", "udp://", "tcp://"
 OPEN_TIMEOUT_MS = 5000
 READ_TIMEOUT_MS = 5000
 LOW_DELAY_FFMPEG_OPTIONS = "fflags;nobuffer|flags;low_delay"
+
+
+@contextlib.contextmanager
+def _ffmpeg_options(options: str | None) -> Iterator[None]:
+    """Hand `options` to the FFmpeg capture opened inside the block, and to nothing else.
+
+    OpenCV reads OPENCV_FFMPEG_CAPTURE_OPTIONS when a capture opens; left set, the low-delay
+    flags meant for live streams would make every later file capture in the process drop its
+    last frame. An operator's own setting wins.
+    """
+    key = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
+    if options is None or key in os.environ:
+        yield
+        return
+    os.environ[key] = options
+    try:
+        yield
+    finally:
+        os.environ.pop(key, None)
 
 
 @dataclass(frozen=True)
@@ -97,13 +117,10 @@ class CaptureSource:
             index = int(self.spec) if self.spec.isdigit() else int(self.spec.removeprefix("/dev/video") or 0)
             cap = cv2.VideoCapture(index, cv2.CAP_V4L2)
         else:
-            if self.live:
-                # Live streams: ask FFmpeg not to buffer input, so a frame is handed over as soon
-                # as it has arrived (an operator's own OPENCV_FFMPEG_CAPTURE_OPTIONS win).
-                os.environ.setdefault("OPENCV_FFMPEG_CAPTURE_OPTIONS", LOW_DELAY_FFMPEG_OPTIONS)
             params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, OPEN_TIMEOUT_MS,
                       cv2.CAP_PROP_READ_TIMEOUT_MSEC, READ_TIMEOUT_MS]
-            cap = cv2.VideoCapture(self.spec, cv2.CAP_FFMPEG, params)
+            with _ffmpeg_options(LOW_DELAY_FFMPEG_OPTIONS if self.live else None):
+                cap = cv2.VideoCapture(self.spec, cv2.CAP_FFMPEG, params)
         if not cap.isOpened():
             cap.release()
             raise SourceError(f"cannot open video source {self.description}")

@@ -158,8 +158,11 @@ class _LocalFailsDecoder:
         return [RawCode("SB-G", ((w * 0.3, h * 0.3), (w * 0.7, h * 0.3), (w * 0.7, h * 0.7), (w * 0.3, h * 0.7)))]
 
 
-def test_located_symbol_gets_the_global_binariser_before_preprocessing() -> None:
+def test_a_located_but_unread_symbol_gets_the_global_binariser() -> None:
     img, _ = grid_scene(1920, 1080, 3, 5.0, seed=2)
+    # in its candidate box (grown), then in the region fallback before the preprocessing
     codes, passes = find_tags(img, _LocalFailsDecoder(), DecodeConfig(full_res_if_empty=False), None)
-    assert passes == ["roi", "fallback"]
-    assert {c.pass_name for c in codes} == {"global"} and {c.text for c in codes} == {"SB-G"}
+    assert passes == ["roi", "fallback"] and {c.text for c in codes} == {"SB-G"}
+    codes, passes = find_tags(img, _LocalFailsDecoder(), DecodeConfig(candidates=False, downscale=1), None)
+    assert passes == ["full", "fallback"]
+    assert [(c.text, c.pass_name) for c in codes] == [("SB-G", "global")]
