@@ -12,8 +12,9 @@ RSS (VmRSS from /proc/self/status, the whole process: canvas, daemon, core, twin
 every second and printed every ~1,000 frames. Every product and relation exists after the
 first pass, but RSS keeps rising for a few thousand frames more, to the high-water mark of
 building a 1,000-product twin every `--snapshot-s` (glibc keeps freed heap), then stays flat.
-Targets: growth over the second half of the run < 20 MB (flat: no leak), peak < 400 MB with
-1,000 products. The growth after the first pass is printed too.
+Targets (the issue's): RSS growth after the first pass through the stream < 20 MB, peak
+< 400 MB with 1,000 products. The growth over the second half is printed too: it tells a leak
+(still growing) from a heap that reached its high-water mark early and stayed there.
 
     .venv/bin/python benchmarks/daemon_soak.py [--frames 10000] [--products 1000]
 """
@@ -187,7 +188,7 @@ def main() -> int:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         r = asyncio.run(soak(args.frames, args.products, args.snapshot_s, Path(tmp) / "twin.json"))
-    growth_ok = r["second_half_growth_mb"] < 20.0
+    growth_ok = r["growth_mb"] < 20.0
     total_ok = r["rss_peak_mb"] < 400.0
     print("| metric | value | target |")
     print("|---|---|---|")
@@ -197,8 +198,8 @@ def main() -> int:
     print(f"| RSS at start / after first pass / end | {r['rss_start_mb']:.0f} / {r['rss_after_first_pass_mb']:.0f} / "
           f"{r['rss_end_mb']:.0f} MB | |")
     print(f"| RSS (MB) by frames processed | {r['trajectory']} | |")
-    print(f"| RSS growth after the first pass | {r['growth_mb']:+.1f} MB | (warm-up: twin-building high-water) |")
-    print(f"| RSS growth over the second half | {r['second_half_growth_mb']:+.1f} MB | < 20 MB {'✓' if growth_ok else '✗'} |")
+    print(f"| RSS growth after the first pass | {r['growth_mb']:+.1f} MB | < 20 MB {'✓' if growth_ok else '✗'} |")
+    print(f"| RSS growth over the second half | {r['second_half_growth_mb']:+.1f} MB | (leak check: flat means none) |")
     print(f"| RSS peak | {r['rss_peak_mb']:.0f} MB | < 400 MB {'✓' if total_ok else '✗'} |")
     return 0 if growth_ok and total_ok and r["frames_processed"] >= min(args.frames, 10_000) else 1
 
