@@ -73,3 +73,36 @@ def read_flight_log(path: Path) -> list[dict[str, Any]]:
         except ValueError:
             continue
     return events
+
+
+class FlightLogTail:
+    """Follows a flight log being written: each `read_new()` returns the events appended since.
+
+    A line still being written (no newline yet) waits for its end; a line that is not a JSON
+    object is skipped. A log that does not exist yet reads as empty.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._offset = 0
+        self._pending = b""
+
+    def read_new(self) -> list[dict[str, Any]]:
+        try:
+            with self.path.open("rb") as f:
+                f.seek(self._offset)
+                chunk = f.read()
+        except FileNotFoundError:
+            return []
+        self._offset += len(chunk)
+        lines = (self._pending + chunk).split(b"\n")
+        self._pending = lines.pop()
+        events = []
+        for line in lines:
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(event, dict):
+                events.append(event)
+        return events

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import signal
 import time
@@ -57,6 +56,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from planner.camera import DEFAULT_HFOV_DEG
+from planner.flight_log import FlightLogTail
 from scanner.direction import DEFAULT_TAU_PX
 from scanner.errors import BadImage, BadTwin, ScannerError
 from scanner.mavlink_io import MavlinkReader
@@ -315,23 +315,10 @@ class Daemon:
     async def _follow_flight_log(self) -> None:
         path = self.config.flight_log
         assert path is not None and self.flight_log is not None
-        offset = 0
-        pending = b""
+        tail = FlightLogTail(path)
         while not self.stop.is_set():
-            try:
-                with path.open("rb") as f:
-                    f.seek(offset)
-                    chunk = f.read()
-            except FileNotFoundError:
-                chunk = b""
-            offset += len(chunk)
-            lines = (pending + chunk).split(b"\n")
-            pending = lines.pop()  # a torn last line waits for its end
-            for line in lines:
-                with contextlib.suppress(ValueError):
-                    event = json.loads(line)
-                    if isinstance(event, dict):
-                        self.flight_log.apply(event)
+            for event in tail.read_new():
+                self.flight_log.apply(event)
             await _nap(self.stop, STOP_POLL_S)
 
     # ---- snapshots and upload --------------------------------------------------------

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from planner.flight_log import FlightLogTail
 from sitl.errors import DemoError
 
 log = logging.getLogger(__name__)
@@ -238,26 +239,15 @@ async def follow_flight(flight_log: Path, fly: Process, total_waypoints: int, sh
     from tqdm import tqdm
 
     bar = tqdm(total=total_waypoints or None, unit="wp", desc="flight", disable=not show, file=sys.stderr)
-    offset, pending = 0, b""
+    tail = FlightLogTail(flight_log)
     try:
         while fly.running:
-            try:
-                with flight_log.open("rb") as f:
-                    f.seek(offset)
-                    chunk = f.read()
-            except FileNotFoundError:
-                chunk = b""
-            offset += len(chunk)
-            lines = (pending + chunk).split(b"\n")
-            pending = lines.pop()
-            for line in lines:
-                with contextlib.suppress(ValueError):
-                    ev = json.loads(line)
-                    kind = ev.get("event")
-                    if kind == "item_reached" and ev.get("waypoint") is not None:
-                        bar.update(1)
-                    if kind in ("sortie_start", "rtl", "landing", "charge"):
-                        bar.set_postfix_str(f"{kind} sortie {ev.get('sortie', '')}".strip())
+            for ev in tail.read_new():
+                kind = ev.get("event")
+                if kind == "item_reached" and ev.get("waypoint") is not None:
+                    bar.update(1)
+                if kind in ("sortie_start", "rtl", "landing", "charge"):
+                    bar.set_postfix_str(f"{kind} sortie {ev.get('sortie', '')}".strip())
             await asyncio.sleep(0.5)
     finally:
         bar.close()
