@@ -15,9 +15,13 @@ contradict, otherwise  φ ← max(0, φ − PENALTY_CONTRADICT), 1.5
 re-form                when a contradiction drives φ to 0 the relation has changed (a
                        forklift moved a stack): D ← d, φ ← PHI_INIT, confirmations and
                        offsets restart; contradictions are kept
-miss (decay)           A is detected, B is not, although B's expected position (A's
-                       position plus the mean metric offset, mapped into this frame)
-                       lies inside the frame by at least one tag side: φ ← DECAY_MISS·φ, 0.85
+miss (decay)           A is detected, B is not, although B's expected position lies inside
+                       the frame by at least one tag side: φ ← DECAY_MISS·φ, 0.85. The
+                       expected position is A's metric position plus the mean metric offset,
+                       projected at B's own depth (the mean ratio of B's to A's apparent
+                       tag side): stacks of other heights sit at other depths, so at the
+                       frame edge a flat projection misplaces B by 100–200 px and would
+                       count products that are out of frame as misses
 =====================  =================================================================
 
 Consistent observations therefore raise φ as 2.0, 3.2, 3.92, 4.35, 4.61, …; a saturated
@@ -44,6 +48,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
+from statistics import median
 
 from .direction import layout_to_image
 from .georef import latlon_to_offset
@@ -151,6 +156,14 @@ class Edge:
     first_seen: Provenance | None = None
     last_seen: Provenance | None = None
     waypoints: Counter = field(default_factory=Counter)
+    # Σ and count of the τ in metres (τ_px × the frame's scale) each sighting was classified
+    # under: Algorithm 3's τ is in pixels, so its metric size changes with the stack height
+    # and altitude, and judging a relation against the truth needs the τ actually applied.
+    tau_m_sum: float = 0.0
+    tau_m_n: int = 0
+    # Σ and count of side(B) / side(A) over joint sightings: B's depth relative to A's.
+    side_ratio_sum: float = 0.0
+    side_ratio_n: int = 0
 
 
 @dataclass
@@ -220,6 +233,7 @@ class TrustGraph:
             stats.products.add(det.id)
         for fix in result.geo:
             self._add_geo(self.nodes[fix.id], fix.lat, fix.lon)
+        sides = {d.id: d.tag.side_px for d in result.detections}
         for rel in result.relations:
             key = (rel.src, rel.dst, rel.frame)
             edge = self.edges.get(key)
@@ -234,6 +248,13 @@ class TrustGraph:
             edge.waypoints[wp] += 1
             if rel.offset_m is not None and trust.direction is rel.direction:
                 edge.offset_m.add(*rel.offset_m)
+            if result.scale_m_px:
+                edge.tau_m_sum += result.tau_px * result.scale_m_px
+                edge.tau_m_n += 1
+            side_a, side_b = sides.get(rel.src), sides.get(rel.dst)
+            if side_a and side_b:
+                edge.side_ratio_sum += side_b / side_a
+                edge.side_ratio_n += 1
         self._decay_missing(result)
 
     def _add_geo(self, node: Node, lat: float, lon: float) -> None:
@@ -246,8 +267,12 @@ class TrustGraph:
         if result.scale_m_px is None:
             return
         seen = {d.id: d for d in result.detections}
+        median_side = median(d.tag.side_px for d in result.detections)
+        cx, cy = result.width_px / 2.0, result.height_px / 2.0
         for det in result.detections:
             margin = det.tag.side_px
+            # A's own scale (m/px at its plane); the frame's scale is the median tag's.
+            scale_a = result.scale_m_px * median_side / det.tag.side_px
             for key in self.out.get(det.id, ()):
                 src, dst, frame = key
                 if frame != result.frame or dst in seen:
@@ -255,9 +280,10 @@ class TrustGraph:
                 edge = self.edges[key]
                 if edge.offset_m.n == 0:
                     continue
-                du, dv = layout_to_image(edge.offset_m.mean_x / result.scale_m_px,
-                                         edge.offset_m.mean_y / result.scale_m_px,
+                du, dv = layout_to_image(edge.offset_m.mean_x / scale_a, edge.offset_m.mean_y / scale_a,
                                          result.heading_deg if frame == "north-up" else None)
-                u, v = det.position_px[0] + du, det.position_px[1] + dv
+                ratio = edge.side_ratio_sum / edge.side_ratio_n if edge.side_ratio_n else 1.0
+                u = cx + ratio * (det.position_px[0] - cx + du)
+                v = cy + ratio * (det.position_px[1] - cy + dv)
                 if margin <= u <= result.width_px - margin and margin <= v <= result.height_px - margin:
                     edge.trust = miss(edge.trust)

@@ -81,6 +81,7 @@ def evidence_from_graph(graph: TrustGraph) -> dict[str, Any]:
             "observations": t.observations, "contradictions": t.contradictions, "misses": t.misses,
             "offset_m": [off.mean_x, off.mean_y] if off.n else None, "offset_observations": off.n,
             "offset_spread_m": off.spread if off.n else None,
+            "tau_m": edge.tau_m_sum / edge.tau_m_n if edge.tau_m_n else None, "tau_observations": edge.tau_m_n,
             "first_seen": _seen(edge.first_seen), "last_seen": _seen(edge.last_seen),
             "waypoints": _waypoint_list(edge.waypoints)})
     waypoints = [{"sortie": s, "waypoint": w, "frames_processed": st.frames_processed, "tags_seen": st.tags_seen,
@@ -237,6 +238,8 @@ def derive(evidence: Mapping[str, Any], parameters: Mapping[str, Any], source: M
             r["offset_m"] = [round(float(v), 6) for v in r["offset_m"]]
         if r.get("offset_spread_m") is not None:
             r["offset_spread_m"] = round(float(r["offset_spread_m"]), 6)
+        if r.get("tau_m") is not None:
+            r["tau_m"] = round(float(r["tau_m"]), 6)
     src = dict(source)
     src.setdefault("frames_processed", int(evidence.get("frames_processed", 0)))
     src.setdefault("frames_with_tags", int(evidence.get("frames_with_tags", 0)))
@@ -285,7 +288,8 @@ def build_twin(graph: TrustGraph, layout: Layout | None = None, params: Mapping[
 
 _RAW_PRODUCT = ("id", "observations", "ring_observations", "first_seen", "last_seen", "waypoints", "geo")
 _RAW_RELATION = ("from", "to", "direction", "frame", "trust_raw", "observations", "contradictions", "misses",
-                 "offset_m", "offset_observations", "offset_spread_m", "first_seen", "last_seen", "waypoints")
+                 "offset_m", "offset_observations", "offset_spread_m", "tau_m", "tau_observations", "first_seen",
+                 "last_seen", "waypoints")
 _COMPARED_PARAMETERS = ("tau_px", "tau_m", "tag_size_m", "id_pattern", "neighbours_k")
 
 
@@ -302,6 +306,7 @@ def evidence_of(twin: Mapping[str, Any]) -> dict[str, Any]:
             d["contradictions"] = d["contradictions"] or 0
             d["misses"] = d["misses"] or 0
             d["offset_observations"] = d["offset_observations"] or (1 if d["offset_m"] is not None else 0)
+            d["tau_observations"] = int(d["tau_observations"] or (1 if d["tau_m"] is not None else 0))
             relations.append(d)
         src = twin["source"]
     except (KeyError, TypeError, AttributeError) as exc:
@@ -366,10 +371,19 @@ def _merge_relation(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any
             "contradictions": int(a["contradictions"]) + int(b["contradictions"]),
             "misses": int(a["misses"]) + int(b["misses"]),
             "offset_m": [mx, my] if n else None, "offset_observations": n,
-            "offset_spread_m": math.sqrt(m2 / n) if n else None,
+            "offset_spread_m": math.sqrt(m2 / n) if n else None, **_merge_tau(a, b),
             "first_seen": _merge_seen(a["first_seen"], b["first_seen"], True),
             "last_seen": _merge_seen(a["last_seen"], b["last_seen"], False),
             "waypoints": _merge_waypoints(a.get("waypoints") or [], b.get("waypoints") or [])}
+
+
+def _merge_tau(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:
+    """Sighting-weighted mean of the metric τ the two sides were classified under."""
+    na, nb = int(a.get("tau_observations") or 0), int(b.get("tau_observations") or 0)
+    if na + nb == 0:
+        return {"tau_m": None, "tau_observations": 0}
+    tau = ((float(a["tau_m"]) * na if na else 0.0) + (float(b["tau_m"]) * nb if nb else 0.0)) / (na + nb)
+    return {"tau_m": tau, "tau_observations": na + nb}
 
 
 def combine(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:

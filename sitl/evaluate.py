@@ -12,7 +12,9 @@ Products are matched by ID. The metrics, in the layout of the paper's Tables 2 a
   the twin's lat/lon against the truth when the twin is georeferenced, with its own share
   within the margin.
 * **Relations**: the share of north-up relations whose direction equals Algorithm 3 applied
-  (with `scanner.direction.classify`) to the true offset under the same τ in metres.
+  (with `scanner.direction.classify`) to the true offset under the same τ in metres: the
+  relation's own `tau_m` (τ_px times the scale of the frames that saw it) when the twin
+  records it and no `tau_m` is forced, else the twin-wide one (`default_tau_m`).
   Image-frame relations carry no heading, so they are counted but not judged.
 * **Trustability**: the mean product trust (0–5).
 * **Flags**: a product is *wrong* if its ID is not in the truth, its aligned error exceeds the
@@ -224,7 +226,11 @@ def evaluate(twin: dict[str, Any], scenario: Scenario, tau_m: float | None = Non
         a, b = rel["from"], rel["to"]
         if rel.get("frame", twin.get("frame")) != "north-up" or a not in truth or b not in truth:
             continue
-        want = truth_direction(truth[b].x_m - truth[a].x_m, truth[b].y_m - truth[a].y_m, tau)
+        # Algorithm 3's τ is in pixels: judge under the metric τ the scanner applied to this
+        # relation (τ_px × its frames' scale) when the twin records it, else the global one.
+        rel_tau = _num(rel.get("tau_m")) if tau_m is None else None
+        want = truth_direction(truth[b].x_m - truth[a].x_m, truth[b].y_m - truth[a].y_m,
+                               rel_tau if rel_tau is not None and rel_tau > 0 else tau)
         ok = rel["direction"] == want
         n_judged += 1
         n_correct += ok

@@ -165,3 +165,26 @@ def test_isolated_products_take_trust_from_their_fixes(geo, expected) -> None:
     from scanner.twin import geo_trust
 
     assert geo_trust(geo) == pytest.approx(expected, abs=1e-3)
+
+
+def test_miss_prediction_projects_the_neighbour_at_its_own_depth() -> None:
+    # B sits on a taller stack: its tag looks 1.2× larger (closer to the lens). Seen together
+    # with A at x = 600 it lies 1 m east of A, at x = 960 + 1.2·(−360 + 500) = 1128.
+    g = TrustGraph()
+    for i in range(2):
+        g.update(_frame(i, [_det("A", 600, 540), _det("B", 1128, 540, side=120.0)], _pair("A", "B", R, (1.0, 0.0))))
+    # A at x = 1300: B projects to 960 + 1.2·(340 + 500) = 1968, outside the 1920 px frame.
+    # A flat projection (1300 + 500 = 1800) would put it inside and count a miss.
+    g.update(_frame(2, [_det("A", 1300, 540)], []))
+    assert g.edges[("A", "B", "north-up")].trust.misses == 0
+    g.update(_frame(3, [_det("A", 700, 540)], []))             # B at 960 + 1.2·(−260 + 500) = 1248: a miss
+    assert g.edges[("A", "B", "north-up")].trust.misses == 1
+
+
+def test_edges_record_the_metric_tau_they_were_classified_under() -> None:
+    g = TrustGraph()
+    g.update(_frame(0, [_det("A", 500, 500), _det("B", 800, 500)], _pair("A", "B", R, (0.6, 0.0)), scale=0.002))
+    g.update(_frame(1, [_det("A", 500, 500), _det("B", 800, 500)], _pair("A", "B", R, (0.6, 0.0)), scale=0.003))
+    twin = build_twin(g)
+    rel = next(r for r in twin["relations"] if (r["from"], r["to"]) == ("A", "B"))
+    assert rel["tau_m"] == pytest.approx(15.0 * 0.0025) and rel["tau_observations"] == 2

@@ -137,3 +137,24 @@ def test_a_twin_without_positions_has_no_accuracy(scenario) -> None:
     assert e.detected == 40 and e.positioned == 0 and e.accuracy_pct is None
     assert e.relation_accuracy_pct == 100.0
     assert "| 40 | 40 | – |" in to_markdown([e])
+
+
+def test_relations_are_judged_under_the_tau_the_scanner_applied(scenario) -> None:
+    # Algorithm 3's τ is 15 px: its metric size is the flown scale, not the planner's
+    # readable-altitude GSD. A pair a little off one axis (|Δy| just above the twin-wide τ)
+    # is LEFT/RIGHT under the relation's own, larger, metric τ.
+    ps = scenario.products
+    a, b = next((p, q) for p in ps for q in ps
+                if p is not q and 0.01 < abs(q.y_m - p.y_m) < 0.5 and abs(q.x_m - p.x_m) > 2.0)
+    dx, dy = b.x_m - a.x_m, b.y_m - a.y_m
+    rel_tau = abs(dy) * 1.1
+    twin = truth_twin(scenario)
+    twin["parameters"]["tau_m"] = abs(dy) * 0.5          # twin-wide τ: would say diagonal
+    want = truth_direction(dx, dy, rel_tau)
+    assert want in ("LEFT", "RIGHT") and want != truth_direction(dx, dy, abs(dy) * 0.5)
+    twin["relations"] = [{"from": a.id, "to": b.id, "frame": "north-up", "trust": 4.0, "observations": 2,
+                          "offset_m": [dx, dy], "tau_m": rel_tau, "direction": want}]
+    e = evaluate(twin, scenario)
+    assert (e.relations_judged, e.relations_correct) == (1, 1)
+    forced = evaluate(twin, scenario, tau_m=abs(dy) * 0.5)  # an explicit τ overrides the relation's
+    assert (forced.relations_judged, forced.relations_correct) == (1, 0)
