@@ -12,14 +12,19 @@ Tasks (all stop when `stop` is set, or when a finite source ends):
   camera's latency (`video_latency_s`: exposure, encoding and transport, which an IP camera
   does not report). With `estimate_latency` the daemon learns it from the products
   themselves (`scanner.telemetry.LatencyEstimator`: fixes of one product from lanes flown in
-  opposite directions disagree by 2 · speed · latency) and applies it to the frames that follow and handed to the scanner core in one dedicated
-  worker thread (the core is stateful; the same thread also builds the snapshots, so the two
-  never race). Corrupt frames are counted and skipped; so are frames taken while disarmed or
-  on the ground, unless `process_on_ground`, and, if `max_yaw_rate_deg_s` is set, frames taken
-  while the vehicle yaws faster than that (measured on the receiver's clock): with an unknown
-  delay between the camera and the telemetry, their heading — and with it every north-up
-  relation and metric offset they give — is off by rate × delay (30 °/s × 0.3 s = 9°). Off by
-  default, because lane-end turns also see tags;
+  opposite directions disagree by 2 · speed · latency) and applies it to the frames that follow.
+  A frame that carries a valid burnt-in timecode (`scanner.timecode`: the vehicle's
+  ``time_boot_ms`` of the pose it shows) instead gets the state recorded at exactly that
+  GLOBAL_POSITION_INT (`MissionTracker.at_vehicle_time`), however late it arrived; no latency
+  is assumed, and the frame's measured delay (read time − receipt of that telemetry) feeds the
+  estimator, so frames without a code still get a good one. Each frame is then handed to the
+  scanner core in one dedicated worker thread (the core is stateful; the same thread also
+  builds the snapshots, so the two never race). Corrupt frames are counted and skipped; so
+  are frames taken while disarmed or on the ground, unless `process_on_ground`, and, if
+  `max_yaw_rate_deg_s` is set, frames taken while the vehicle yaws faster than that (measured
+  on the receiver's clock): with an unknown delay between the camera and the telemetry, their
+  heading — and with it every north-up relation and metric offset they give — is off by
+  rate × delay (30 °/s × 0.3 s = 9°). Off by default, because lane-end turns also see tags;
 * **snapshot writer** — the twin, written atomically every `snapshot_s` and at exit; after each
   sortie (a disarm edge) and at exit it is also queued for upload;
 * **uploader** — `scanner.upload.Uploader`, a durable outbox drained with backoff;
@@ -169,6 +174,7 @@ class Daemon:
         self._rate = RateMeter()
         self._clock_offset_s = time.time() - time.monotonic()
         self.latency = LatencyEstimator()
+        self._timecode_seen = False
         self._geo_origin: tuple[float, float] | None = None
         if self.state.latency_s is None:
             self.state.latency_s = config.video_latency_s
@@ -244,9 +250,8 @@ class Daemon:
         if frame.image is None:
             c.frames_corrupt += 1
             return
-        latency_s = self.state.latency_s or 0.0
-        taken_s = frame.t_s - latency_s  # when the camera saw it, not when we read it
-        state = self.tracker.nearest(taken_s) if self.mavlink is not None else None
+        state, taken_s = self._match_telemetry(frame)
+        latency_s = frame.t_s - taken_s
         if self.mavlink is not None and not self.config.process_on_ground and not (state and state.in_air):
             c.frames_skipped_ground += 1
             return
@@ -279,6 +284,22 @@ class Daemon:
             self._learn_latency(result, state, latency_s)
             if result.geo and c.frames_with_tags % LATENCY_UPDATE_FRAMES == 0:
                 self._update_latency()
+
+    def _match_telemetry(self, frame: CapturedFrame) -> tuple[MissionState | None, float]:
+        """The mission state for `frame` and its capture time (monotonic s, receiver's clock).
+
+        By the frame's timecode when it has one the telemetry history still holds; otherwise
+        by read time minus the camera latency.
+        """
+        if self.mavlink is not None and frame.vehicle_time_ms is not None:
+            state = self.tracker.at_vehicle_time(frame.vehicle_time_ms)
+            if state is not None:
+                if not self._timecode_seen:
+                    self._timecode_seen = True
+                    log.info("video frames carry a capture timecode: matching them to telemetry by vehicle time")
+                return state, min(state.t_s, frame.t_s)
+        taken_s = frame.t_s - (self.state.latency_s or 0.0)  # when the camera saw it, not when we read it
+        return (self.tracker.nearest(taken_s) if self.mavlink is not None else None), taken_s
 
     def _learn_latency(self, result: FrameResult, state: MissionState, applied_s: float) -> None:
         from scanner.georef import latlon_to_offset

@@ -21,6 +21,11 @@ What is tracked, and from which message:
   ``yawspeed``, which runs on vehicle time and so scales with a simulator's speed factor):
   it is what turns a camera-to-telemetry delay into a heading error.
 
+Two clocks: every state is stamped with the receiver's monotonic time `t_s`; GLOBAL_POSITION_INT
+also carries the vehicle's ``time_boot_ms``, kept as `MissionState.time_boot_ms`, so a frame
+that names the vehicle time of its pose (a burnt-in timecode, `scanner.timecode`) can be
+matched to that very sample (`MissionTracker.at_vehicle_time`) instead of by arrival time.
+
 A frame's waypoint is the mission item the vehicle is flying towards when the frame was taken
 (MISSION_CURRENT): the frame lies on the leg that ends at that item.
 """
@@ -93,6 +98,7 @@ class MissionState:
     mission_seq: int | None = None
     mission_total: int | None = None
     last_reached_seq: int | None = None
+    time_boot_ms: int | None = None  # vehicle time of the last GLOBAL_POSITION_INT
     lat_deg: float | None = None
     lon_deg: float | None = None
     alt_m: float | None = None
@@ -166,7 +172,9 @@ def apply_message(state: MissionState, msg: dict[str, Any], t_s: float) -> Missi
             ve = math.radians(lon - state.ref_lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat)) / dt
             vn = math.radians(lat - state.ref_lat_deg) * EARTH_RADIUS_M / dt
             ref = (lat, lon, t_s)
+        boot = msg.get("time_boot_ms")
         return replace(state, t_s=t_s, lat_deg=lat, lon_deg=lon,
+                       time_boot_ms=int(boot) if boot is not None else state.time_boot_ms,
                        alt_m=msg["alt"] / 1000.0, rel_alt_m=msg["relative_alt"] / 1000.0,
                        heading_deg=heading, ref_lat_deg=ref[0], ref_lon_deg=ref[1], ref_t_s=ref[2],
                        v_east_m_s=ve, v_north_m_s=vn)
@@ -202,6 +210,8 @@ class MissionTracker:
         self.history_s = history_s
         self._times: deque[float] = deque(maxlen=max_samples)
         self._states: deque[MissionState] = deque(maxlen=max_samples)
+        self._boot_ms: deque[int] = deque(maxlen=max_samples)  # GLOBAL_POSITION_INT only, by vehicle time
+        self._boot_states: deque[MissionState] = deque(maxlen=max_samples)
         self.messages = 0
 
     def update(self, msg: dict[str, Any], t_s: float) -> MissionState:
@@ -210,6 +220,8 @@ class MissionTracker:
         self.state = apply_message(self.state, msg, t_s)
         if msg.get("mavpackettype") in _HISTORY_KINDS:
             self._record(t_s)
+        if msg.get("mavpackettype") == "GLOBAL_POSITION_INT" and self.state.time_boot_ms is not None:
+            self._record_vehicle_time(self.state.time_boot_ms)
         return self.state
 
     def set_sortie(self, sortie: int) -> None:
@@ -235,8 +247,35 @@ class MissionTracker:
         before, after = self._times[i - 1], self._times[i]
         return self._states[i - 1] if t_s - before <= after - t_s else self._states[i]
 
+    def at_vehicle_time(self, time_boot_ms: int, tolerance_ms: int = 0) -> MissionState | None:
+        """The state recorded at the GLOBAL_POSITION_INT stamped `time_boot_ms` (vehicle time), or
+        the one nearest to it within `tolerance_ms`; None if none is that close (lost or too old)."""
+        if not self._boot_ms:
+            return None
+        i = bisect.bisect_left(self._boot_ms, time_boot_ms)
+        best: MissionState | None = None
+        best_ms = tolerance_ms + 1
+        for j in (i - 1, i):
+            if 0 <= j < len(self._boot_ms) and abs(self._boot_ms[j] - time_boot_ms) < best_ms:
+                best, best_ms = self._boot_states[j], abs(self._boot_ms[j] - time_boot_ms)
+        return best
+
     def __len__(self) -> int:
         return len(self._times)
+
+    def _record_vehicle_time(self, time_boot_ms: int) -> None:
+        if self._boot_ms and time_boot_ms < self._boot_ms[-1]:  # the vehicle rebooted
+            self._boot_ms.clear()
+            self._boot_states.clear()
+        if self._boot_ms and time_boot_ms == self._boot_ms[-1]:
+            self._boot_states[-1] = self.state
+        else:
+            self._boot_ms.append(time_boot_ms)
+            self._boot_states.append(self.state)
+        horizon = self.state.t_s - self.history_s
+        while len(self._boot_ms) > 1 and self._boot_states[0].t_s < horizon:
+            self._boot_ms.popleft()
+            self._boot_states.popleft()
 
     def _record(self, t_s: float) -> None:
         if self._times and t_s < self._times[-1]:

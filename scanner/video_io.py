@@ -12,6 +12,9 @@ processor. Live sources go through a size-1 `LatestFrameQueue`: a new frame repl
 processor has not taken yet, so latency stays bounded by one frame interval plus one
 processing time, however slow processing is. Finite sources use backpressure instead (every
 frame is processed) unless `pace_fps` makes them behave like a camera.
+
+Every frame read is checked for a burnt-in capture timecode (`scanner.timecode`, drawn by
+``yard-sitl stream``); a valid one becomes `CapturedFrame.vehicle_time_ms`.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from scanner.errors import SourceError
+from scanner.timecode import read_timecode
 
 log = logging.getLogger(__name__)
 
@@ -61,15 +65,18 @@ def _ffmpeg_options(options: str | None) -> Iterator[None]:
 
 @dataclass(frozen=True)
 class CapturedFrame:
-    """One frame as read: its index in the source, its capture time (monotonic s) and pixels.
+    """One frame as read: its index in the source, its read time (monotonic s) and pixels.
 
-    `image` is None for a corrupt frame (undecodable file, empty buffer).
+    `image` is None for a corrupt frame (undecodable file, empty buffer). `vehicle_time_ms` is
+    the vehicle time (MAVLink ``time_boot_ms``) of the pose the frame shows, when the frame
+    carries a valid timecode; None otherwise.
     """
 
     index: int
     t_s: float
     image: np.ndarray | None
     name: str | None = None
+    vehicle_time_ms: int | None = None
 
 
 class FrameSource(Protocol):
@@ -297,11 +304,11 @@ class FrameReader:
         period_s = 1.0 / self.pace_fps if self.pace_fps else 0.0
         next_t = time.monotonic()
         while not stop.is_set():
-            got = await asyncio.to_thread(self.source.read)
+            got = await asyncio.to_thread(_read_stamped, self.source)
             if got is None:
                 return
-            image, name = got
-            frame = CapturedFrame(self._next_index, time.monotonic(), image, name)
+            image, name, vehicle_time_ms = got
+            frame = CapturedFrame(self._next_index, time.monotonic(), image, name, vehicle_time_ms)
             self._next_index += 1
             self.status.frames += 1
             if image is None:
@@ -329,6 +336,15 @@ class FrameReader:
         else:
             log.info("video %s open", self.source.description)
         self._outage_logged = False
+
+
+def _read_stamped(source: FrameSource) -> tuple[np.ndarray | None, str | None, int | None] | None:
+    """`source.read()` plus the frame's timecode (a few pixel samples: cheap in the worker thread)."""
+    got = source.read()
+    if got is None:
+        return None
+    image, name = got
+    return image, name, read_timecode(image) if image is not None else None
 
 
 def _redact(spec: str) -> str:

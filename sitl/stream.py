@@ -14,6 +14,12 @@ others. Until the first position arrives, and whenever telemetry is older than
 
 Each part carries `Content-Type`, `Content-Length` and `X-Frame-Index`, which is what
 OpenCV's FFmpeg backend (`cv2.VideoCapture(url)`) needs to read it like an IP camera.
+
+Every rendered frame carries its capture time burnt into its top-left corner
+(`scanner.timecode`): the ``time_boot_ms`` of the GLOBAL_POSITION_INT whose position it was
+rendered from, so a reader can match it to that exact telemetry sample however late it arrives
+(`X-Frame-Index` and HTTP headers are out of reach of `cv2.VideoCapture`). Placeholder frames
+(no pose) carry no code.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import cv2
 import numpy as np
 
 from planner.camera import CameraModel
+from scanner.timecode import draw_timecode
 from sitl.conditions import condition
 from sitl.errors import StreamError
 from sitl.render import Pose, Renderer
@@ -70,12 +77,16 @@ class Telemetry:
     roll_deg: float = 0.0
     pitch_deg: float = 0.0
     speed_m_s: float = 0.0
+    time_boot_ms: int | None = None  # of the GLOBAL_POSITION_INT the position comes from
+    fix: tuple[float, float, int] | None = None  # (lat, lon, time_boot_ms), swapped in one step
     updated_monotonic: float | None = None
 
     def apply(self, msg) -> None:
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
             self.lat, self.lon = msg.lat / 1e7, msg.lon / 1e7
+            self.time_boot_ms = int(msg.time_boot_ms)
+            self.fix = (self.lat, self.lon, self.time_boot_ms)  # the render thread reads it whole
             self.alt_m = msg.relative_alt / 1000.0
             self.speed_m_s = math.hypot(msg.vx, msg.vy) / 100.0
             if msg.hdg != 65535:
@@ -125,16 +136,22 @@ class CameraStream:
 
     # ----------------------------------------------------------------- frames
     def pose(self) -> Pose | str:
+        return self.pose_and_time()[0]
+
+    def pose_and_time(self) -> tuple[Pose | str, int | None]:
+        """The pose to render (or why there is none) and the time_boot_ms of its position."""
         t = self.telemetry
-        if t.lat is None or t.updated_monotonic is None:
-            return f"waiting for MAVLink on {self.cfg.mavlink}"
+        fix = t.fix
+        if fix is None or t.updated_monotonic is None:
+            return f"waiting for MAVLink on {self.cfg.mavlink}", None
         if time.monotonic() - t.updated_monotonic > self.cfg.stale_after_s:
-            return "telemetry lost"
-        x, y = self.frame.to_local(t.lon, t.lat)
-        return Pose(float(x), float(y), t.alt_m, t.heading_deg, t.roll_deg, t.pitch_deg)
+            return "telemetry lost", None
+        lat, lon, time_boot_ms = fix
+        x, y = self.frame.to_local(lon, lat)
+        return Pose(float(x), float(y), t.alt_m, t.heading_deg, t.roll_deg, t.pitch_deg), time_boot_ms
 
     def render_jpeg(self, index: int) -> bytes:
-        pose = self.pose()
+        pose, time_boot_ms = self.pose_and_time()
         if isinstance(pose, str):
             img = placeholder_frame(self.cfg.camera, pose)
         else:
@@ -144,6 +161,9 @@ class CameraStream:
             except Exception as exc:  # a pose the camera cannot show (on the ground, tilted)
                 log.debug("frame %d not rendered: %s", index, exc)
                 img = placeholder_frame(self.cfg.camera, f"no image: {exc}")
+            else:
+                if time_boot_ms is not None:
+                    draw_timecode(img, time_boot_ms & 0xFFFFFFFF)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         if not ok:
             raise StreamError("JPEG encoding failed")

@@ -23,6 +23,7 @@ from scanner.daemon import Daemon, DaemonConfig, pose_for
 from scanner.mavlink_io import import_mavutil
 from scanner.model import Detection, FrameResult, Pose, Provenance, Tag
 from scanner.telemetry import FlightLogIndex, MissionState
+from scanner.timecode import draw_timecode
 from planner.atomic_io import write_bytes_atomic
 from scanner.upload import Uploader
 from scanner.video_io import open_source
@@ -291,3 +292,41 @@ async def test_frames_taken_while_yawing_fast_are_skipped(tmp_path: Path, udp_po
             await yaw(0.0, 10.0, task)
     c = task.result()["daemon"]["counters"]
     assert c["frames_skipped_turning"] >= 5 and c["frames_processed"] >= 5
+
+
+class TimecodedSource(LiveSource):
+    """`LiveSource` whose frames carry a burnt-in timecode (`stamp_ms`, None: no code), like
+    ``yard-sitl stream``'s, wide enough for one."""
+
+    def __init__(self, scene: dict[str, int], stamp_ms: int | None, period_s: float = 0.01) -> None:
+        super().__init__(scene, period_s)
+        self.stamp_ms = stamp_ms
+
+    def read(self):
+        time.sleep(self.period_s)
+        image = np.full((16, 400), self.scene["product"], np.uint8)
+        if self.stamp_ms is not None:
+            draw_timecode(image, self.stamp_ms)
+        return image, None
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("stamp_ms, expected_lat", [(5300, 47.0003), (None, 47.0019), (5350, 47.0019)])
+async def test_a_timecoded_frame_gets_the_pose_of_its_vehicle_time_however_late(
+        tmp_path: Path, udp_port: int, stamp_ms: int | None, expected_lat: float) -> None:
+    daemon = Daemon(DaemonConfig(out=tmp_path / "twin.json", max_frames=5), TimecodedSource({"product": 0}, stamp_ms),
+                    FakeCore(), write_twin=write_json, mavlink_url=f"udpin://127.0.0.1:{udp_port}")
+    t0 = time.monotonic() - 3.0  # the telemetry of vehicle time 5300 ms arrived 2.1 s before any frame
+    daemon.tracker.update({"mavpackettype": "HEARTBEAT", "type": 2, "autopilot": 12, "base_mode": 0x81,
+                           "custom_mode": PX4_AUTO_MISSION}, t0)
+    daemon.tracker.update({"mavpackettype": "EXTENDED_SYS_STATE", "landed_state": 2}, t0)
+    for k in range(20):
+        daemon.tracker.update({"mavpackettype": "GLOBAL_POSITION_INT", "time_boot_ms": 5000 + 100 * k,
+                               "lat": int((47.0 + k * 1e-4) * 1e7), "lon": int(8.0 * 1e7), "alt": 520_000,
+                               "relative_alt": 20_000, "hdg": 9000}, t0 + 0.6 + 0.1 * k)
+    core = daemon.core
+    async with asyncio.timeout(20):
+        await daemon.run(install_signals=False)
+    lats = [p.lat for p in core.poses]
+    # with a valid code: exactly the pose of 5300 ms; without one (or an unknown time): the latest
+    assert len(lats) >= 3 and all(lat == pytest.approx(expected_lat, abs=1e-9) for lat in lats), lats
