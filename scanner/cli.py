@@ -2,15 +2,12 @@
 
 The only module that maps `ScannerError` to a one-line message and an exit code: 2 for
 bad input (image, option, twin, source), 1 for other scanner failures. The daemon's
-`run` subcommand lives in `scanner/cli_run.py`; `build_parser` wires it in through its
-`add_parser(subparsers)` when that module exists.
+`run` subcommand's options and runner live in `scanner/cli_run.py`.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import json
 import logging
 import sys
@@ -18,6 +15,7 @@ from typing import Sequence
 
 from planner.camera import DEFAULT_HFOV_DEG, CameraModel
 
+from . import cli_run
 from .decode import DecodeConfig, make_decoder
 from .direction import DEFAULT_TAU_PX
 from .errors import BadImage, BadParameter, BadPayload, BadTwin, ScannerError, SourceError
@@ -169,8 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_options(p)
     p.set_defaults(func=cmd_frames)
 
-    if importlib.util.find_spec("scanner.cli_run") is not None:
-        importlib.import_module("scanner.cli_run").add_parser(sub)
+    cli_run.add_parser(sub)
     return parser
 
 

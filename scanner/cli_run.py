@@ -1,4 +1,4 @@
-"""`yard-scan run`: the onboard daemon's command line (wired into `scanner.cli` by `add_parser`).
+"""`yard-scan run`: the onboard daemon's options and runner, registered by `scanner.cli`.
 
 Exit codes: 0 after a clean stop (end of a finite source, SIGTERM or SIGINT — the twin is flushed
 first), 2 for bad input (unknown source, bad URL, unreadable token file, a twin that is not
@@ -10,12 +10,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import logging
 import sys
 from pathlib import Path
 from typing import Any
 
-from scanner.errors import BadParameter, BadTwin, ScannerError, SourceError
+from scanner.errors import BadParameter
 
 
 DEFAULT_MAVLINK = "udpin://0.0.0.0:14550"
@@ -150,28 +149,3 @@ class StatusDisplay:
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m scanner.cli_run``) until `scanner.cli` wires `run` in."""
-    parser = argparse.ArgumentParser(prog="yard-scan")
-    parser.add_argument("-v", "--verbose", action="store_true")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_parser(sub)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    try:
-        return args.run(args)
-    except (BadParameter, BadTwin, SourceError) as exc:
-        print(f"yard-scan: error: {exc}", file=sys.stderr)
-        return 2
-    except ScannerError as exc:
-        print(f"yard-scan: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

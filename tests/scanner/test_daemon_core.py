@@ -154,7 +154,7 @@ async def test_observations_carry_the_waypoint_that_flew_over_them_across_a_rest
 
 
 def run_cli(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "scanner.cli_run", "run", *args], cwd=ROOT,
+    return subprocess.Popen([sys.executable, "-m", "scanner.cli", "run", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
