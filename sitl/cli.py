@@ -11,24 +11,15 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from sitl import cli_demo, cli_scene, cli_vehicle
 from sitl.errors import ScenarioError, SitlError
-
-COMMAND_MODULES = ("sitl.cli_vehicle", "sitl.cli_scene", "sitl.cli_demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    import importlib
-
     parser = argparse.ArgumentParser(prog="yard-sitl", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
+    for module in (cli_vehicle, cli_scene, cli_demo):
         module.add_parsers(sub)
     return parser
 
