@@ -10,11 +10,12 @@ The real daemon (`scanner.daemon.Daemon` with the real scanner core, snapshots e
 
 RSS (VmRSS from /proc/self/status, the whole process: canvas, daemon, core, twin) is sampled
 every second and printed every ~1,000 frames. Every product and relation exists after the
-first pass, but RSS keeps rising for a few thousand frames more, to the high-water mark of
-building a 1,000-product twin every `--snapshot-s` (glibc keeps freed heap), then stays flat.
-Targets (the issue's): RSS growth after the first pass through the stream < 20 MB, peak
-< 400 MB with 1,000 products. The growth over the second half is printed too: it tells a leak
-(still growing) from a heap that reached its high-water mark early and stayed there.
+first pass; from then on RSS should only swing with the snapshots (a 1,000-product twin,
+~17,000 relations, is ~26 MB of Python objects while it is built and written; the daemon
+gives the freed heap back to the OS afterwards). Growth is therefore measured between two
+windows that each hold several snapshots: the median RSS over the last 1,000 frames minus the
+median over the 1,000 frames after the first pass. Targets (the issue's): growth < 20 MB,
+peak < 400 MB with 1,000 products. The swing (max − min after the first pass) is printed too.
 
     .venv/bin/python benchmarks/daemon_soak.py [--frames 10000] [--products 1000]
 """
@@ -25,6 +26,7 @@ import argparse
 import asyncio
 import math
 import socket
+import statistics
 import sys
 import tempfile
 import threading
@@ -47,6 +49,7 @@ MODULE_PX = 4.0
 STEP_PX = 64
 LANE_STEP_PX = 480
 PX4_AUTO_MISSION = (4 << 16) | (4 << 24)
+WINDOW_FRAMES = 1000
 
 
 def rss_mb() -> float:
@@ -156,11 +159,9 @@ async def soak(frames: int, products: int, snapshot_s: float, out: Path) -> dict
         sender.join(timeout=5)
     wall_s = time.perf_counter() - started
     rss_end = rss_mb()
-    warm = [mb for n, mb in samples if n >= first_pass]
-    rss_warm = warm[0] if warm else rss_start
-    half = [mb for n, mb in samples if n >= frames // 2]
-    rss_half = half[0] if half else rss_warm
-    rss_last = samples[-1][1] if samples else rss_end
+    after = [mb for n, mb in samples if n >= first_pass] or [rss_end]
+    warm = [mb for n, mb in samples if first_pass <= n < first_pass + WINDOW_FRAMES] or after
+    last = [mb for n, mb in samples if n >= max(first_pass, frames - WINDOW_FRAMES)] or after
     # The trajectory, every ~1,000 frames: flat after the first pass, or growing?
     marks, next_mark = [], 0
     for n, mb in samples:
@@ -172,10 +173,10 @@ async def soak(frames: int, products: int, snapshot_s: float, out: Path) -> dict
         "frames_processed": c["frames_processed"], "frames_skipped_ground": c["frames_skipped_ground"],
         "products": len(twin["products"]), "relations": len(twin["relations"]),
         "wall_s": wall_s, "fps": c["frames_processed"] / wall_s,
-        "rss_start_mb": rss_start, "rss_after_first_pass_mb": rss_warm, "rss_end_mb": rss_end,
-        "rss_peak_mb": max([mb for _, mb in samples] + [rss_end]),
-        "growth_mb": rss_end - rss_warm, "first_pass_frames": first_pass,
-        "second_half_growth_mb": rss_last - rss_half,
+        "rss_start_mb": rss_start, "rss_warm_mb": statistics.median(warm), "rss_last_mb": statistics.median(last),
+        "rss_end_mb": rss_end, "rss_peak_mb": max([mb for _, mb in samples] + [rss_end]),
+        "growth_mb": statistics.median(last) - statistics.median(warm), "first_pass_frames": first_pass,
+        "swing_mb": max(after) - min(after),
         "trajectory": " ".join(marks),
     }
 
@@ -195,11 +196,12 @@ def main() -> int:
     print(f"| frames processed | {r['frames_processed']:.0f} (first pass {r['first_pass_frames']:.0f}) | ≥ 10,000 |")
     print(f"| products / relations in the twin | {r['products']:.0f} / {r['relations']:.0f} | {args.products} products |")
     print(f"| throughput | {r['fps']:.1f} fps ({r['wall_s']:.0f} s, 1280×720) | |")
-    print(f"| RSS at start / after first pass / end | {r['rss_start_mb']:.0f} / {r['rss_after_first_pass_mb']:.0f} / "
-          f"{r['rss_end_mb']:.0f} MB | |")
+    print(f"| RSS at start / end | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} MB | |")
     print(f"| RSS (MB) by frames processed | {r['trajectory']} | |")
+    print(f"| median RSS, {WINDOW_FRAMES} frames after the first pass / last {WINDOW_FRAMES} frames | "
+          f"{r['rss_warm_mb']:.0f} / {r['rss_last_mb']:.0f} MB | |")
     print(f"| RSS growth after the first pass | {r['growth_mb']:+.1f} MB | < 20 MB {'✓' if growth_ok else '✗'} |")
-    print(f"| RSS growth over the second half | {r['second_half_growth_mb']:+.1f} MB | (leak check: flat means none) |")
+    print(f"| RSS swing after the first pass (snapshots) | {r['swing_mb']:.0f} MB | |")
     print(f"| RSS peak | {r['rss_peak_mb']:.0f} MB | < 400 MB {'✓' if total_ok else '✗'} |")
     return 0 if growth_ok and total_ok and r["frames_processed"] >= min(args.frames, 10_000) else 1
 

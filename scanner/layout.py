@@ -5,8 +5,9 @@ deviation σ = sqrt(spread²/n + SIGMA_FLOOR_M²) (spread and n of its per-frame
 Per connected component, the first product (earliest seen) is pinned at the origin and
 the rest solved by robust weighted least squares: iteratively reweighted with Huber
 weights (k = 1.345 σ) on a sparse design matrix (scipy.sparse), x and y sharing one normal
-matrix. Per-product σ is sqrt(var_x + var_y) from the inverse normal matrix, scaled by the
-a-posteriori variance factor when it exceeds 1.
+matrix. Per-product σ is sqrt(var_x + var_y) from the diagonal of the inverse normal matrix
+(solved from its sparse LU factor a block of columns at a time, so a snapshot never holds the
+dense n × n inverse), scaled by the a-posteriori variance factor when it exceeds 1.
 
 Components are tied together, and georeferenced, only through geodetic fixes: each
 component's translation is the weighted mean of (fix − relative position) over its
@@ -27,7 +28,7 @@ import scipy.sparse.linalg as spla
 SIGMA_FLOOR_M = 0.005
 HUBER_K = 1.345
 IRLS_ITERATIONS = 10
-DENSE_COVARIANCE_MAX = 2000
+INVERSE_BLOCK_COLUMNS = 128
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,19 @@ class Layout:
         return self.positions.get(product_id)
 
 
+def _inverse_diagonal(normal: sp.csc_matrix) -> np.ndarray:
+    """diag(normal⁻¹) from one sparse LU factor, INVERSE_BLOCK_COLUMNS unit columns per solve."""
+    lu = spla.splu(normal)
+    n = normal.shape[0]
+    out = np.empty(n)
+    for start in range(0, n, INVERSE_BLOCK_COLUMNS):
+        cols = np.arange(start, min(n, start + INVERSE_BLOCK_COLUMNS))
+        unit = np.zeros((n, len(cols)))
+        unit[cols, np.arange(len(cols))] = 1.0
+        out[cols] = lu.solve(unit)[cols, np.arange(len(cols))]
+    return out
+
+
 def _solve_component(ids: list[str], meas: list[OffsetMeasurement]) -> tuple[dict[str, tuple[float, float, float]], list[float]]:
     """Relative positions of `ids` (ids[0] pinned at 0) with σ, and the final residuals."""
     if len(ids) == 1:
@@ -94,8 +108,7 @@ def _solve_component(ids: list[str], meas: list[OffsetMeasurement]) -> tuple[dic
         w = robust / sigma ** 2
         normal = (a.T @ sp.diags(w) @ a).tocsc()
         rhs = a.T @ (w[:, None] * b)
-        solve = spla.factorized(normal)
-        x_new = np.column_stack([solve(rhs[:, 0]), solve(rhs[:, 1])])
+        x_new = spla.splu(normal).solve(np.asarray(rhs))
         res = np.linalg.norm(a @ x_new - b, axis=1) / sigma
         robust_new = np.where(res <= HUBER_K, 1.0, HUBER_K / np.maximum(res, 1e-12))
         done = np.max(np.abs(x_new - x)) < 1e-7
@@ -107,10 +120,7 @@ def _solve_component(ids: list[str], meas: list[OffsetMeasurement]) -> tuple[dic
     resid = a @ x - b
     dof = 2 * (m - n)
     factor = max(1.0, float(np.sum(w[:, None] * resid ** 2)) / dof) if dof > 0 else 1.0
-    if n <= DENSE_COVARIANCE_MAX:
-        var = np.diag(np.linalg.inv(normal.toarray()))
-    else:
-        var = 1.0 / normal.diagonal()
+    var = _inverse_diagonal(normal)
     out = {ids[0]: (0.0, 0.0, 0.0)}
     for pid, c in col.items():
         if c >= 0:

@@ -100,29 +100,31 @@ def _sightings(r: Mapping[str, Any]) -> int:
     return max(1, int(r["observations"]) + int(r.get("contradictions", 0)) + int(r.get("misses", 0)))
 
 
-def derive_relations(relations: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Effective trust: conflict share × φ, minus the reciprocity penalty; clamped to [0, 5]."""
+def derive_relations(relations: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Effective trust: conflict share × φ, minus the reciprocity penalty; clamped to [0, 5].
+
+    Adds the derived fields to the records in place (a 1,000-product twin has ~17,000
+    relations, and a daemon snapshotting every few seconds should not hold two copies) and
+    returns them.
+    """
     by_pair: dict[tuple[str, str, str], int] = {}
     present = set()
     for r in relations:
         key = (r["from"], r["to"], r["frame"])
         by_pair[key] = by_pair.get(key, 0) + _sightings(r)
         present.add((r["from"], r["to"], r["frame"], r["direction"]))
-    out = []
     for r in relations:
         share = _sightings(r) / by_pair[(r["from"], r["to"], r["frame"])]
         opposite = Direction(r["direction"]).opposite.value
         reciprocal = (r["to"], r["from"], r["frame"], opposite) in present
         trust = float(r["trust_raw"]) * share - (0.0 if reciprocal else RECIPROCITY_PENALTY)
-        d = dict(r)
-        d["trust"] = round(min(PHI_MAX, max(0.0, trust)), 4)
-        d["reciprocal"] = reciprocal
+        r["trust"] = round(min(PHI_MAX, max(0.0, trust)), 4)
+        r["reciprocal"] = reciprocal
         n = int(r.get("offset_observations") or 0)
         spread = r.get("offset_spread_m")
-        d["offset_sigma_m"] = (None if not n or spread is None
+        r["offset_sigma_m"] = (None if not n or spread is None
                                else round(math.sqrt(spread ** 2 / n + SIGMA_FLOOR_M ** 2), 6))
-        out.append(d)
-    return out
+    return list(relations)
 
 
 def _measurements(relations: Sequence[Mapping[str, Any]], frame: str) -> list[OffsetMeasurement]:
@@ -173,7 +175,11 @@ def geo_trust(geo: Mapping[str, Any] | None) -> float:
 
 def derive(evidence: Mapping[str, Any], parameters: Mapping[str, Any], source: Mapping[str, Any],
            layout: Layout | None = None, generated_at: str | None = None) -> Twin:
-    """A complete twin from evidence: effective trust, flags, layout and geodetic positions."""
+    """A complete twin from evidence: effective trust, flags, layout and geodetic positions.
+
+    The twin takes over `evidence`'s relation records (see `derive_relations`): pass evidence
+    made for it (`evidence_from_graph`, `evidence_of`, `combine` all make fresh records).
+    """
     products_ev = sorted(evidence["products"], key=lambda p: (_seen_key(p["first_seen"]), p["id"]))
     relations = derive_relations(sorted(evidence["relations"],
                                         key=lambda r: (r["from"], r["to"], r["frame"], r["direction"])))

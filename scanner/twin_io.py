@@ -15,7 +15,13 @@ SCHEMA_PATH = Path(__file__).resolve().parent.parent / "docs" / "twin.schema.jso
 
 
 def write_twin(path: str | os.PathLike[str], twin: Mapping[str, Any]) -> None:
-    write_json_atomic(path, twin)
+    """Write `twin` atomically as compact JSON.
+
+    Compact on purpose: only `indent=None` takes the json module's C encoder, which builds one
+    string; an indented dump of a 1,000-product twin goes through the pure-Python encoder and
+    its million small chunks, which a daemon snapshotting every few seconds pays for in heap.
+    """
+    write_json_atomic(path, twin, indent=None)
 
 
 def read_twin(path: str | os.PathLike[str], validate: bool = True) -> dict[str, Any]:

@@ -4,8 +4,10 @@ For every preset (indoor 5, 22, 30, 43, 90 products on ``missions/hall.geojson``
 yard with an indoor floor when the hall cannot hold them; outdoor 4, 12, 21, 67, 98 on
 ``missions/demo-yard.geojson``) it runs the real commands for ground truth and
 plan (``yard-sitl scenario --preset``, ``yard-plan plan``), then flies the plan offline: poses
-along every sortie at the planned speed (`sitl.poses.sample_poses`), sampled so that the ground
-moves a third of the along-track footprint between frames, each rendered at 4K under the
+along every sortie at the planned speed (`sitl.poses.sample_poses`), `frames_per_footprint`
+frames per along-track footprint (default 10: 11.6 fps at the demo yard's 5 m/s and 4.3 m,
+well below a real camera's 30 fps, which gives ~26; the trust of a relation grows with the
+frames that see both ends, so fewer frames understate it), each rendered at 4K under the
 preset's condition (frames with no tag in view are not rendered: they cannot change the twin) (`sitl.render.Renderer`) and handed, with its exact pose, to the scanner core
 (`scanner.pipeline` + `scanner.graph`, exactly what ``yard-scan frames`` and the daemon run).
 This is the offline path the issue allows: ``yard-sitl video`` + ``yard-scan frames`` without
@@ -36,6 +38,7 @@ INDOOR_YARD = Path("missions/hall.geojson")
 OUTDOOR_YARD = Path("missions/demo-yard.geojson")
 RESULTS = Path("benchmarks/results/paper_tables.md")
 ROW_NAME = "row.json"
+DEFAULT_FRAMES_PER_FOOTPRINT = 10.0
 # The paper's Tables 2 and 3: products → (detected, accuracy %, trustability).
 PAPER = {
     "indoor": {5: (5, 100, 4.0), 22: (18, 94, 4.0), 30: (25, 94, 3.8), 43: (36, 94, 3.8), 90: (78, 94, 3.8)},
@@ -51,6 +54,7 @@ class Row:
     frames: int
     wall_s: float
     ms_per_frame: float
+    frames_per_footprint: float = 3.0  # rows stored before the option existed used 3
 
 
 def run_tool(argv: list[str], log_path: Path) -> None:
@@ -63,7 +67,8 @@ def run_tool(argv: list[str], log_path: Path) -> None:
         raise DemoError(f"{' '.join(argv[:2])} failed ({proc.returncode}): {' '.join(tail)} (log: {log_path})")
 
 
-def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bool) -> tuple[dict[str, Any], int, float]:
+def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bool,
+                frames_per_footprint: float = DEFAULT_FRAMES_PER_FOOTPRINT) -> tuple[dict[str, Any], int, float]:
     """Render the planned flight and scan it; returns (twin, frames, scanner ms per frame)."""
     from tqdm import tqdm
 
@@ -82,7 +87,7 @@ def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bo
     scenario = read_scenario(workdir / "scenario.json")
     plan = json.loads((workdir / "plan.json").read_text())
     speed_m_s, along_m, w_px, h_px = plan_camera(plan)
-    fps = speed_m_s / (along_m / 3.0)
+    fps = speed_m_s * frames_per_footprint / along_m
     flight = load_flight_plan(workdir / "plan.json", scenario)
     poses = list(sample_poses(flight.tracks, flight.speed_m_s, fps))
     camera = CameraModel(image_w_px=w_px, image_h_px=h_px)
@@ -122,7 +127,8 @@ def _any_in_view(camera: Any, pose: Any, points_m: np.ndarray, margin_px: float)
     return bool(inside.any())
 
 
-def run_preset(environment: str, products: int, out: Path, seed: int, show_progress: bool) -> Row:
+def run_preset(environment: str, products: int, out: Path, seed: int, show_progress: bool,
+               frames_per_footprint: float = DEFAULT_FRAMES_PER_FOOTPRINT) -> Row:
     from sitl.evaluate import evaluate, to_json
     from sitl.scenario_io import read_scenario
 
@@ -140,11 +146,11 @@ def run_preset(environment: str, products: int, out: Path, seed: int, show_progr
                 raise
             log.info("%s cannot hold %d stacks; trying %s", yard, products, yards[i + 1])
     run_tool(["yard-plan", "plan", str(yard), "-o", str(workdir)], workdir / "plan.log")
-    twin, frames, ms = fly_offline(workdir, environment, seed, show_progress)
+    twin, frames, ms = fly_offline(workdir, environment, seed, show_progress, frames_per_footprint)
     e = evaluate(twin, read_scenario(workdir / "scenario.json"), label=f"{environment}-{products}")
     metrics = to_json(e)
     write_json_atomic(workdir / "eval.json", metrics)
-    row = Row(environment, products, metrics, frames, time.monotonic() - started, ms)
+    row = Row(environment, products, metrics, frames, time.monotonic() - started, ms, frames_per_footprint)
     write_json_atomic(workdir / ROW_NAME, asdict(row))
     return row
 
@@ -179,17 +185,26 @@ def table(rows: list[Row], environment: str) -> str:
 
 
 def command_for(rows: list[Row]) -> str:
-    """The one command that makes these rows: `yard-sitl bench-paper [--presets …]`."""
+    """The command that makes these rows: `yard-sitl bench-paper [--presets …] [--frames-per-footprint N]`."""
     names = [f"{r.environment}-{r.products}" for r in sorted(rows, key=lambda r: (r.environment != "indoor",
                                                                                   r.products))]
     everything = sum(len(v) for v in PAPER.values())
-    return "yard-sitl bench-paper" + ("" if len(names) == everything else f" --presets {','.join(names)}")
+    cmd = "yard-sitl bench-paper" + ("" if len(names) == everything else f" --presets {','.join(names)}")
+    sampling = sorted({r.frames_per_footprint for r in rows})
+    if sampling and sampling != [DEFAULT_FRAMES_PER_FOOTPRINT]:
+        cmd += " --frames-per-footprint " + "/".join(f"{v:g}" for v in sampling)
+    return cmd
+
+
+def _sampling(rows: list[Row]) -> str:
+    return "/".join(f"{v:g}" for v in sorted({r.frames_per_footprint for r in rows})) or "–"
 
 
 def write_results(rows: list[Row], path: Path) -> str:
     text = ["# The paper's Tables 2 and 3, reproduced", "",
             f"Made by `{command_for(rows)}` (offline: scenario and plan by the real commands, the planned flight "
-            "rendered at 4K with exact poses and scanned by the scanner core; see `sitl/bench_paper.py`). "
+            f"rendered at 4K with exact poses, {_sampling(rows)} frames per along-track footprint, and scanned by "
+            "the scanner core; see `sitl/bench_paper.py`). "
             "Indoor presets above 34 products do not fit `missions/hall.geojson` and use the demo yard "
             "with an indoor floor.", "",
             "Accuracy is the paper's metric: the share of detected products within 2 cm of the truth, after "
@@ -208,10 +223,11 @@ def write_results(rows: list[Row], path: Path) -> str:
     return body
 
 
-def run_bench(presets: list[tuple[str, int]], out: Path, results: Path, seed: int, show_progress: bool) -> str:
+def run_bench(presets: list[tuple[str, int]], out: Path, results: Path, seed: int, show_progress: bool,
+              frames_per_footprint: float = DEFAULT_FRAMES_PER_FOOTPRINT) -> str:
     """Run `presets`; the tables hold them and any other preset already run in `out`."""
     for environment, products in presets:
         log.info("preset %s-%d", environment, products)
-        run_preset(environment, products, out, seed, show_progress)
+        run_preset(environment, products, out, seed, show_progress, frames_per_footprint)
         write_results(stored_rows(out), results)  # progress survives an interrupted run
     return write_results(stored_rows(out), results)

@@ -10,6 +10,7 @@ from sitl.errors import ScenarioError
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
+    from sitl.bench_paper import DEFAULT_FRAMES_PER_FOOTPRINT
     from sitl.demo import DEFAULT_OUT, DEFAULT_YARD, DemoConfig
 
     d = DemoConfig()
@@ -44,6 +45,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--results", type=Path, default=Path("benchmarks/results/paper_tables.md"),
                    help="the Markdown tables (default benchmarks/results/paper_tables.md)")
     p.add_argument("--seed", type=int, default=0, help="scenario and condition seed (default 0)")
+    p.add_argument("--frames-per-footprint", type=float, default=DEFAULT_FRAMES_PER_FOOTPRINT,
+                   help="frames rendered while the ground moves one along-track footprint (default "
+                        f"{DEFAULT_FRAMES_PER_FOOTPRINT:g}; a 30 fps camera at 5 m/s gives ~26)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(run=run_bench_cmd)
 
@@ -75,7 +79,10 @@ def run_bench_cmd(args: argparse.Namespace) -> int:
     from sitl.bench_paper import run_bench
 
     presets = parse_presets(args.presets)
-    print(run_bench(presets, args.out, args.results, args.seed, not args.no_progress), end="")
+    if not 1.0 <= args.frames_per_footprint <= 100.0:
+        raise ScenarioError("--frames-per-footprint must lie in [1, 100]")
+    print(run_bench(presets, args.out, args.results, args.seed, not args.no_progress, args.frames_per_footprint),
+          end="")
     print(f"written {args.results}", file=sys.stderr)
     return 0
 

@@ -55,6 +55,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8554, help="HTTP port on 127.0.0.1 (default 8554)")
     p.add_argument("--fps", type=float, default=15.0, help="frames per second rendered (default 15)")
     p.add_argument("--quality", type=int, default=85, help="JPEG quality (default 85)")
+    p.add_argument("--render-workers", type=int, default=1,
+                   help="frames rendered at once, on as many threads (default 1; 2 lets a 4K camera keep a "
+                        "frame rate above its single-frame render time)")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
     p.set_defaults(run=run_stream)
 
@@ -172,7 +175,8 @@ def run_stream(args: argparse.Namespace) -> int:
     camera = camera_from_args(args)
     cfg = StreamConfig(scenario_path=args.scenario, camera=camera, mavlink=args.mavlink, port=args.port,
                        fps=args.fps, jpeg_quality=args.quality, condition_name=args.condition,
-                       condition_seed=args.condition_seed, duration_s=args.duration_s)
+                       condition_seed=args.condition_seed, duration_s=args.duration_s,
+                       render_workers=args.render_workers)
     serve(cfg)
     return 0
 

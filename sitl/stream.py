@@ -31,6 +31,7 @@ import math
 import os
 import socket
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -64,6 +65,7 @@ class StreamConfig:
     condition_seed: int = 0
     duration_s: float | None = None
     stale_after_s: float = 2.0
+    render_workers: int = 1
 
 
 @dataclass
@@ -120,6 +122,8 @@ class CameraStream:
             raise StreamError(f"fps must lie in (0, 120], got {cfg.fps}")
         if not 1 <= cfg.jpeg_quality <= 100:
             raise StreamError(f"JPEG quality must lie in [1, 100], got {cfg.jpeg_quality}")
+        if not 1 <= cfg.render_workers <= 16:
+            raise StreamError(f"render workers must lie in [1, 16], got {cfg.render_workers}")
         self.cfg = cfg
         self.scenario = scenario
         self.frame = frame_of(scenario)
@@ -189,21 +193,44 @@ class CameraStream:
                         "raise --fps to at least %.0f", step_m, along_m, math.ceil(3 * t.speed_m_s / along_m))
 
     async def render_loop(self) -> None:
+        """Start a frame every 1/fps s on one of `render_workers` threads; publish them in order.
+
+        A frame takes longer to render and encode than a fast camera's period, so up to
+        `render_workers` frames are in flight at once (OpenCV releases the GIL); each is posed
+        when it starts, and its burnt-in timecode names that pose, so the extra delay costs a
+        reader nothing. When every worker is busy the clock slips rather than queueing frames.
+        """
         period = 1.0 / self.cfg.fps
-        next_t = time.monotonic()
-        index = 0
+        loop = asyncio.get_running_loop()
+        slots = asyncio.Semaphore(self.cfg.render_workers)
+        in_order: asyncio.Queue[tuple[int, asyncio.Future[bytes]]] = asyncio.Queue()
+        with ThreadPoolExecutor(self.cfg.render_workers, thread_name_prefix="render") as pool:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._publish_in_order(in_order, slots))
+                next_t = time.monotonic()
+                index = 0
+                while True:
+                    self.check_motion()
+                    await slots.acquire()
+                    in_order.put_nowait((index, loop.run_in_executor(pool, self.render_jpeg, index)))
+                    index += 1
+                    next_t += period
+                    delay = next_t - time.monotonic()
+                    if delay < -period:  # slower than the frame rate: drop, don't queue up
+                        next_t = time.monotonic()
+                        delay = 0.0
+                    await asyncio.sleep(max(delay, 0.0))
+
+    async def _publish_in_order(self, in_order: asyncio.Queue[tuple[int, asyncio.Future[bytes]]],
+                                slots: asyncio.Semaphore) -> None:
         while True:
-            self.check_motion()
-            jpeg = await asyncio.to_thread(self.render_jpeg, index)
+            index, frame = await in_order.get()
+            try:
+                jpeg = await frame
+            finally:
+                slots.release()
             self.publish(index, jpeg)
             self.frames_rendered += 1
-            index += 1
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay < -period:  # rendering is slower than the frame rate: drop, don't queue up
-                next_t = time.monotonic()
-                delay = 0.0
-            await asyncio.sleep(max(delay, 0.0))
 
     # ---------------------------------------------------------------- MAVLink
     async def mavlink_loop(self) -> None:

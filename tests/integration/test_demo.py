@@ -89,3 +89,38 @@ def test_bench_presets_parse_and_bad_ones_are_refused() -> None:
     for bad in ("indoor-6", "bogus", ""):
         with pytest.raises(ScenarioError):
             parse_presets(bad)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_bench_paper_runs_a_preset_end_to_end_and_records_its_sampling(tmp_path: Path) -> None:
+    results = tmp_path / "paper_tables.md"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sitl.cli", "bench-paper", "--presets", "indoor-5", "--frames-per-footprint", "3",
+         "--out", str(tmp_path / "work"), "--results", str(results), "--no-progress"],
+        cwd=REPO, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = results.read_text()
+    assert "`yard-sitl bench-paper --presets indoor-5 --frames-per-footprint 3`" in text
+    assert "## Table 2 — indoor" in text and "## Table 3" not in text
+    row = json.loads((tmp_path / "work" / "indoor-5" / "row.json").read_text())
+    assert row["frames_per_footprint"] == 3 and row["metrics"]["detected"] == 5
+    assert text.splitlines()[text.splitlines().index("## Table 2 — indoor") + 4].startswith("| 5 | 5 | 5 |")
+
+
+def test_bench_rows_stored_before_the_sampling_option_read_as_three_frames(tmp_path: Path) -> None:
+    from sitl.bench_paper import command_for, stored_rows
+
+    (tmp_path / "outdoor-4").mkdir()
+    (tmp_path / "outdoor-4" / "row.json").write_text(json.dumps(
+        {"environment": "outdoor", "products": 4, "metrics": {}, "frames": 19, "wall_s": 3.0, "ms_per_frame": 14.0}))
+    rows = stored_rows(tmp_path)
+    assert [r.frames_per_footprint for r in rows] == [3.0]
+    assert command_for(rows) == "yard-sitl bench-paper --presets outdoor-4 --frames-per-footprint 3"
+
+
+def test_bench_paper_refuses_a_sampling_out_of_range() -> None:
+    proc = subprocess.run([sys.executable, "-m", "sitl.cli", "bench-paper", "--frames-per-footprint", "0.5"],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--frames-per-footprint" in proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from scanner.layout import GeoAnchor, OffsetMeasurement, solve_layout
+import scipy.sparse as sp
+
+from scanner.layout import INVERSE_BLOCK_COLUMNS, GeoAnchor, OffsetMeasurement, _inverse_diagonal, solve_layout
 
 
 def _truth(n: int, seed: int) -> dict[str, tuple[float, float]]:
@@ -72,3 +74,12 @@ def test_empty_and_single() -> None:
     assert solve_layout([], []).anchor_id is None
     lay = solve_layout(["A"], [])
     assert lay.positions["A"].x_m == 0.0 and lay.residual_rms_m is None
+
+
+def test_inverse_diagonal_matches_the_dense_inverse_across_blocks() -> None:
+    rng = np.random.default_rng(7)
+    n = 2 * INVERSE_BLOCK_COLUMNS + 17  # three blocks, the last one partial
+    a = sp.random(3 * n, n, density=0.01, random_state=rng, format="csr") + sp.eye(3 * n, n)
+    normal = (a.T @ a + sp.eye(n)).tocsc()
+    dense = np.diag(np.linalg.inv(normal.toarray()))
+    assert np.allclose(_inverse_diagonal(normal), dense, rtol=1e-10, atol=1e-12)

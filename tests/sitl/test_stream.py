@@ -118,3 +118,54 @@ def test_stream_port_in_use_is_a_clear_error(tmp_path: Path) -> None:
                            timeout=60)
     assert r.returncode == 1
     assert r.stderr.strip().splitlines()[-1].startswith("yard-sitl: error: cannot listen")
+
+
+def _paced_stream(durations_s: list[float], workers: int, fps: float, run_s: float) -> tuple[list[int], int]:
+    """Run a stream's render loop with a fake renderer; (published indices, most renders at once)."""
+    import asyncio
+    import contextlib
+    import threading
+
+    from planner.camera import CameraModel
+    from sitl.stream import CameraStream, StreamConfig
+
+    scenario = place_products(box(0, 0, 30, 20), 2, 3).with_origin(51.43, 6.76)
+    cam = CameraStream(scenario, StreamConfig(scenario_path="unused", fps=fps, render_workers=workers,
+                                              camera=CameraModel(image_w_px=320, image_h_px=180)))
+    lock = threading.Lock()
+    active, peak = [0], [0]
+
+    def fake_render(index: int) -> bytes:
+        with lock:
+            active[0] += 1
+            peak[0] = max(peak[0], active[0])
+        time.sleep(durations_s[index % len(durations_s)])
+        with lock:
+            active[0] -= 1
+        return str(index).encode()
+
+    published: list[int] = []
+
+    def publish(index: int, jpeg: bytes) -> None:
+        assert jpeg == str(index).encode()
+        published.append(index)
+
+    cam.render_jpeg = fake_render  # type: ignore[method-assign]
+    cam.publish = publish  # type: ignore[method-assign]
+    with contextlib.suppress(TimeoutError):
+        asyncio.run(asyncio.wait_for(cam.render_loop(), run_s))
+    return published, peak[0]
+
+
+def test_render_workers_publish_in_order_when_frames_finish_out_of_order() -> None:
+    # Odd frames take 95 ms, even ones 30 ms: frame 2 finishes before frame 1.
+    published, peak = _paced_stream([0.03, 0.095], workers=2, fps=20.0, run_s=1.0)
+    assert published == list(range(len(published))) and len(published) >= 10
+    assert peak == 2
+
+
+@pytest.mark.parametrize(("workers", "least", "most"), [(1, 6, 12), (2, 16, 21)])
+def test_render_workers_keep_a_rate_one_renderer_cannot(workers: int, least: int, most: int) -> None:
+    # 90 ms per frame at 20 fps: one worker manages ~11 frames a second, two keep the 20.
+    published, peak = _paced_stream([0.09], workers=workers, fps=20.0, run_s=1.0)
+    assert least <= len(published) <= most and peak == workers
