@@ -12,10 +12,11 @@ RSS (VmRSS from /proc/self/status, the whole process: canvas, daemon, core, twin
 every second and printed every ~1,000 frames. Every product and relation exists after the
 first pass; from then on RSS should only swing with the snapshots (a 1,000-product twin,
 ~17,000 relations, is ~26 MB of Python objects while it is built and written; the daemon
-gives the freed heap back to the OS afterwards). Growth is therefore measured between two
-windows that each hold several snapshots: the median RSS over the last 1,000 frames minus the
-median over the 1,000 frames after the first pass. Targets (the issue's): growth < 20 MB,
-peak < 400 MB with 1,000 products. The swing (max − min after the first pass) is printed too.
+gives the freed heap back to the OS afterwards). Growth is therefore measured between the
+floors RSS returns to between snapshots, each the minimum over a window of 1,000 frames
+(~3 snapshots): the last window's floor minus the floor of the window after the first pass.
+The peak holds the snapshots' transient. Targets (the issue's): growth < 20 MB, peak < 400 MB
+with 1,000 products. The swing (max − min after the first pass) is printed too.
 
     .venv/bin/python benchmarks/daemon_soak.py [--frames 10000] [--products 1000]
 """
@@ -26,7 +27,6 @@ import argparse
 import asyncio
 import math
 import socket
-import statistics
 import sys
 import tempfile
 import threading
@@ -34,6 +34,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -173,9 +174,9 @@ async def soak(frames: int, products: int, snapshot_s: float, out: Path) -> dict
         "frames_processed": c["frames_processed"], "frames_skipped_ground": c["frames_skipped_ground"],
         "products": len(twin["products"]), "relations": len(twin["relations"]),
         "wall_s": wall_s, "fps": c["frames_processed"] / wall_s,
-        "rss_start_mb": rss_start, "rss_warm_mb": statistics.median(warm), "rss_last_mb": statistics.median(last),
+        "rss_start_mb": rss_start, "rss_warm_mb": min(warm), "rss_last_mb": min(last),
         "rss_end_mb": rss_end, "rss_peak_mb": max([mb for _, mb in samples] + [rss_end]),
-        "growth_mb": statistics.median(last) - statistics.median(warm), "first_pass_frames": first_pass,
+        "growth_mb": min(last) - min(warm), "first_pass_frames": first_pass,
         "swing_mb": max(after) - min(after),
         "trajectory": " ".join(marks),
     }
@@ -187,6 +188,7 @@ def main() -> int:
     ap.add_argument("--products", type=int, default=1_000)
     ap.add_argument("--snapshot-s", type=float, default=5.0)
     args = ap.parse_args()
+    cv2.setNumThreads(1)  # as `yard-scan run` runs the core
     with tempfile.TemporaryDirectory() as tmp:
         r = asyncio.run(soak(args.frames, args.products, args.snapshot_s, Path(tmp) / "twin.json"))
     growth_ok = r["growth_mb"] < 20.0
@@ -198,7 +200,7 @@ def main() -> int:
     print(f"| throughput | {r['fps']:.1f} fps ({r['wall_s']:.0f} s, 1280×720) | |")
     print(f"| RSS at start / end | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} MB | |")
     print(f"| RSS (MB) by frames processed | {r['trajectory']} | |")
-    print(f"| median RSS, {WINDOW_FRAMES} frames after the first pass / last {WINDOW_FRAMES} frames | "
+    print(f"| RSS floor, {WINDOW_FRAMES} frames after the first pass / last {WINDOW_FRAMES} frames | "
           f"{r['rss_warm_mb']:.0f} / {r['rss_last_mb']:.0f} MB | |")
     print(f"| RSS growth after the first pass | {r['growth_mb']:+.1f} MB | < 20 MB {'✓' if growth_ok else '✗'} |")
     print(f"| RSS swing after the first pass (snapshots) | {r['swing_mb']:.0f} MB | |")

@@ -84,6 +84,12 @@ def run(args: argparse.Namespace) -> int:
     latency_s, estimate_latency = parse_latency(args.latency_ms)
     if args.max_yaw_rate_deg_s < 0:
         raise BadParameter("--max-yaw-rate-deg-s must be >= 0")
+    import cv2
+
+    # The daemon's stages already run on their own threads (frame reader, core); OpenCV's pool
+    # on top costs the scan ~40 % more CPU in hand-offs (14 vs 10 ms per 4K frame, measured on
+    # two busy cores), and the core keeps up with 4K on one thread.
+    cv2.setNumThreads(1)
     source = open_source(args.source)
     mavlink = None if args.mavlink.lower() == "none" else args.mavlink
     previous = None if args.fresh else load_previous(args.out)

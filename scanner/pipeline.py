@@ -31,8 +31,9 @@ from .decode import (DecodeConfig, Decoder, FoundCode, ZxingDecoder, decode_boxe
                      find_tags, refine_code, tag_geometry, uses_candidates)
 from .direction import DEFAULT_TAU_PX, classify, rotate_north_up
 from .errors import BadImage, BadParameter
+from .finders import finder_geometry
 from .georef import focal_px_for, georeference, offset_to_latlon, tag_plane_offsets_m
-from .model import (Detection, FrameKind, FrameResult, GeoFix, Pose, Provenance, Rejected, RelationObservation,
+from .model import (Detection, FrameKind, FrameResult, GeoFix, Point, Pose, Provenance, Rejected, RelationObservation,
                     Tag)
 from .payload import DEFAULT_ID_PATTERN, compile_id_pattern, escape_text, validate_payload
 from .rings import RingConfig, find_ring
@@ -288,33 +289,39 @@ _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01
 
 
 def _tag(code: FoundCode, gray: np.ndarray | None = None) -> tuple[Tag, bool]:
-    """A Tag from decoder corners; with `gray`, from sub-pixel finder-pattern corners.
+    """A Tag from decoder corners; with `gray`, centre and side from the finder patterns.
 
-    `cv2.cornerSubPix` on the three finder-pattern corners (window ≈ 0.8 module) gives the
-    centre within ~0.1 px and the side within ~0.1 % (it reads ~0.2–0.6 % short, pulled by
-    the finder pattern's inner edge), against ~1–2 px and ~1 % for the decoder's integer
-    (or downscaled) corners. The side sets each tag's distance, hence the metric offsets.
-    Returns the tag and whether the sub-pixel refinement succeeded.
+    The decoder's integer (or downscaled) corners put the centre within ~1–2 px and the side
+    within ~1 %; `cv2.cornerSubPix` on the three finder-pattern corners (window ≈ 0.8 module)
+    brings the corners within ~0.1 px but still reads the side 0.2–0.6 % short (pulled by the
+    finder's inner edge), and the side sets each tag's distance, hence every metric offset.
+    So the sub-pixel corners only seed `scanner.finders.finder_geometry`, whose finder
+    centroids give the side within ~0.01 % and the centre within ~0.02 px.
+    Returns the tag and whether the sub-pixel geometry succeeded.
     """
     centre, side = tag_geometry(code.corners_px)
-    module = side / code.modules
     exact = False
-    if gray is not None and module >= 2.0:
-        tl, tr, _, bl = code.corners_px
-        win = max(2, int(round(0.8 * module)))
-        h, w = gray.shape[:2]
-        xs, ys = (tl[0], tr[0], bl[0]), (tl[1], tr[1], bl[1])
-        if min(xs) > win + 1 and min(ys) > win + 1 and max(xs) < w - win - 2 and max(ys) < h - win - 2:
-            pts = np.array([tl, tr, bl], np.float32).reshape(-1, 1, 2)
-            start = pts.reshape(-1, 2).tolist()
-            ref = cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2).tolist()
-            # plain floats: numpy on three points costs more than the arithmetic
-            if all(math.dist(r, p) < 0.75 * module for r, p in zip(ref, start)):
-                centre = ((ref[1][0] + ref[2][0]) / 2.0, (ref[1][1] + ref[2][1]) / 2.0)
-                refined = 0.5 * (math.dist(ref[1], ref[0]) + math.dist(ref[2], ref[0]))
-                if abs(refined - side) < 0.05 * side:
-                    side, exact = refined, True
+    if gray is not None and side / code.modules >= 2.0:
+        found = finder_geometry(gray, _subpixel_corners(gray, code, side / code.modules), code.modules)
+        if found is not None and abs(found[1] - side) < 0.05 * side:
+            (centre, side), exact = found, True
     return Tag(code.text, code.corners_px, centre, side, side / code.modules), exact
+
+
+def _subpixel_corners(gray: np.ndarray, code: FoundCode, module_px: float) -> tuple[Point, ...]:
+    """The decoder's corners with TL, TR and BL moved to `cv2.cornerSubPix`'s, where it converges."""
+    tl, tr, br, bl = code.corners_px
+    win = max(2, int(round(0.8 * module_px)))
+    h, w = gray.shape[:2]
+    xs, ys = (tl[0], tr[0], bl[0]), (tl[1], tr[1], bl[1])
+    if not (min(xs) > win + 1 and min(ys) > win + 1 and max(xs) < w - win - 2 and max(ys) < h - win - 2):
+        return code.corners_px
+    pts = np.array([tl, tr, bl], np.float32).reshape(-1, 1, 2)
+    found = cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2).tolist()
+    ref = [(x, y) for x, y in found]
+    if not all(math.dist(r, p) < 0.75 * module_px for r, p in zip(ref, (tl, tr, bl))):
+        return code.corners_px
+    return ref[0], ref[1], br, ref[2]
 
 
 def _drop_duplicates(codes: list[FoundCode]) -> tuple[list[FoundCode], list[Rejected]]:

@@ -81,7 +81,7 @@ def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bo
     from sitl.conditions import condition
     from sitl.demo import plan_camera
     from sitl.poses import load_flight_plan, pose_to_wgs84, sample_poses
-    from sitl.render import Renderer
+    from sitl.render import Renderer, any_in_view
     from sitl.scenario_io import read_scenario
 
     scenario = read_scenario(workdir / "scenario.json")
@@ -101,7 +101,7 @@ def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bo
     scanned = 0
     for i, tp in enumerate(tqdm(poses, desc=f"{workdir.name}", unit="frame", disable=not show_progress,
                                 file=sys.stderr)):
-        if not _any_in_view(camera, tp.pose, tags_m, margin_px):
+        if not any_in_view(camera, tp.pose, tags_m, margin_px):
             continue  # nothing to see: the scanner would find no tag, so skip the 4K render
         scanned += 1
         image = renderer.render(tp.pose, cond, i)
@@ -114,17 +114,6 @@ def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bo
     twin = build_twin(graph, params=twin_parameters(config), source={"kind": "frames", "uri": f"render:{condition_name}"})
     write_twin(workdir / "twin.json", twin)
     return twin, scanned, 1000.0 * scan_s / max(1, scanned)
-
-
-def _any_in_view(camera: Any, pose: Any, points_m: np.ndarray, margin_px: float) -> bool:
-    from sitl.render import project_points
-
-    if len(points_m) == 0:
-        return False
-    uv, depth = project_points(camera, pose, points_m)
-    inside = ((depth > 0) & (uv[:, 0] > -margin_px) & (uv[:, 0] < camera.image_w_px + margin_px)
-              & (uv[:, 1] > -margin_px) & (uv[:, 1] < camera.image_h_px + margin_px))
-    return bool(inside.any())
 
 
 def run_preset(environment: str, products: int, out: Path, seed: int, show_progress: bool,

@@ -27,9 +27,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=d.seed, help=f"scenario and condition seed (default {d.seed})")
     p.add_argument("--speed-factor", type=float, default=None,
                    help="simulated time per wall-clock second (default: the largest the camera rate allows)")
-    p.add_argument("--max-fps", type=float, default=d.max_fps,
-                   help=f"camera frames per second this machine can render and scan (default {d.max_fps:g}); "
-                        "bounds the automatic speed factor")
+    p.add_argument("--max-fps", type=float, default=None,
+                   help="camera frames per second this machine can render and scan; bounds the automatic "
+                        "speed factor (default: measured before the flight, from the CPU time of rendering, "
+                        "encoding, decoding and scanning a few frames of the plan)")
     p.add_argument("--battery-wh", type=float, default=None, help="battery for plan and vehicle (default: the planner's 77)")
     p.add_argument("--timeout-s", type=float, default=d.timeout_s, help=f"give up on the flight after this (default {d.timeout_s:.0f})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -94,6 +95,8 @@ def run_demo_cmd(args: argparse.Namespace) -> int:
         raise ScenarioError("--products must be at least 1")
     if args.speed_factor is not None and not 0 < args.speed_factor <= 100:
         raise ScenarioError("--speed-factor must lie in (0, 100]")
+    if args.max_fps is not None and not 0 < args.max_fps <= 120:
+        raise ScenarioError("--max-fps must lie in (0, 120]")
     config = DemoConfig(yard=args.yard, out=args.out, products=args.products, condition=args.condition,
                         seed=args.seed, speed_factor=args.speed_factor, max_fps=args.max_fps,
                         battery_wh=args.battery_wh, timeout_s=args.timeout_s)

@@ -18,7 +18,8 @@ Steps (each a real command; their output goes to ``OUT/logs/<step>.log``):
 Frame rate. Between two frames the ground must move less than a third of the footprint along
 track, so the camera rate scales with the speed factor F:
 ``fps = F · speed_m_s / (footprint_h_m / 3)``. `choose_speed_factor` picks the largest F whose
-rate the machine can render and scan (`max_fps`), unless ``--speed-factor`` forces one.
+rate the machine can render and scan (`max_fps`: measured before the flight by
+`sitl.frame_budget`, unless ``--max-fps`` gives it), unless ``--speed-factor`` forces one.
 
 All ports are free ports on 127.0.0.1 chosen at start, so a demo never meets a real PX4 on
 14540/14550 or another demo.
@@ -59,7 +60,7 @@ class DemoConfig:
     condition: str = "indoor"
     seed: int = 0
     speed_factor: float | None = None
-    max_fps: float = 8.0
+    max_fps: float | None = None  # None: measured (sitl.frame_budget)
     battery_wh: float | None = None
     timeout_s: float = 1800.0
     extra_plan_args: tuple[str, ...] = ()
@@ -253,6 +254,20 @@ async def follow_flight(flight_log: Path, fly: Process, total_waypoints: int, sh
         bar.close()
 
 
+async def camera_budget(config: DemoConfig, out: Path) -> float:
+    """`config.max_fps`, or the frame rate this machine sustains for this scenario and plan."""
+    if config.max_fps is not None:
+        return config.max_fps
+    from sitl.frame_budget import measure_frame_cost, sustainable_fps
+
+    log.info("measuring the frame budget")
+    cost = await asyncio.to_thread(measure_frame_cost, out / "scenario.json", out / "plan.json",
+                                   config.condition, config.seed)
+    fps = sustainable_fps(cost)
+    print(f"frame budget: {cost.describe()}; {fps:.1f} fps on {os.cpu_count()} cores")
+    return fps
+
+
 async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoResult:
     """Run every step; returns the eval table. Raises DemoError naming the failing step."""
     started = time.monotonic()
@@ -280,7 +295,7 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
     print("\n".join(plan_log.splitlines()[1:]))
     plan = load_json(out / "plan.json", "plan")
     speed_m_s, footprint_h_m, w_px, h_px = plan_camera(plan)
-    factor = config.speed_factor or choose_speed_factor(speed_m_s, footprint_h_m, config.max_fps)
+    factor = config.speed_factor or choose_speed_factor(speed_m_s, footprint_h_m, await camera_budget(config, out))
     fps = required_fps(factor, speed_m_s, footprint_h_m)
     lat, lon = dock_of(plan)
     ports = Ports.free()
@@ -296,7 +311,7 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
         vehicle_args += ["--battery-wh", str(config.battery_wh)]
     stream_args = ["stream", str(scenario), "--size", f"{w_px}x{h_px}", "--condition", config.condition,
                    "--condition-seed", str(config.seed), "--mavlink", f"udpin:127.0.0.1:{ports.camera_udp}",
-                   "--port", str(ports.stream_tcp), "--fps", f"{fps:.2f}"]
+                   "--port", str(ports.stream_tcp), "--fps", f"{fps:.2f}", "--render-workers", "2"]
     children: list[Process] = []
     scan_summary: dict[str, Any] = {}
     try:

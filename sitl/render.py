@@ -96,6 +96,16 @@ def project_points(camera: CameraModel, pose: Pose, points_m: np.ndarray) -> tup
     return uv, depth
 
 
+def any_in_view(camera: CameraModel, pose: Pose, points_m: np.ndarray, margin_px: float = 0.0) -> bool:
+    """Whether any of the (N, 3) `points_m` projects into the image, or within `margin_px` of it."""
+    if len(points_m) == 0:
+        return False
+    uv, depth = project_points(camera, pose, points_m)
+    inside = ((depth > 0) & (uv[:, 0] > -margin_px) & (uv[:, 0] < camera.image_w_px + margin_px)
+              & (uv[:, 1] > -margin_px) & (uv[:, 1] < camera.image_h_px + margin_px))
+    return bool(inside.any())
+
+
 def plane_homography(camera: CameraModel, pose: Pose, z_m: float) -> np.ndarray:
     """H mapping (x, y, 1) on the horizontal plane at height `z_m` to homogeneous pixels."""
     r = rotation_world_to_camera(pose)

@@ -68,6 +68,20 @@ class StreamConfig:
     render_workers: int = 1
 
 
+@dataclass(frozen=True)
+class Fix:
+    """The pose at one GLOBAL_POSITION_INT: the attitude is the one known when it arrived, as a
+    MAVLink reader keyed by `time_boot_ms` (the scanner daemon) will pair them."""
+
+    lat: float
+    lon: float
+    time_boot_ms: int
+    alt_m: float
+    heading_deg: float
+    roll_deg: float
+    pitch_deg: float
+
+
 @dataclass
 class Telemetry:
     """The latest vehicle state, as read from MAVLink (lat/lon in degrees, metres, degrees)."""
@@ -80,7 +94,7 @@ class Telemetry:
     pitch_deg: float = 0.0
     speed_m_s: float = 0.0
     time_boot_ms: int | None = None  # of the GLOBAL_POSITION_INT the position comes from
-    fix: tuple[float, float, int] | None = None  # (lat, lon, time_boot_ms), swapped in one step
+    fix: Fix | None = None  # swapped in one step: the render thread reads it whole
     updated_monotonic: float | None = None
 
     def apply(self, msg) -> None:
@@ -88,11 +102,12 @@ class Telemetry:
         if kind == "GLOBAL_POSITION_INT":
             self.lat, self.lon = msg.lat / 1e7, msg.lon / 1e7
             self.time_boot_ms = int(msg.time_boot_ms)
-            self.fix = (self.lat, self.lon, self.time_boot_ms)  # the render thread reads it whole
             self.alt_m = msg.relative_alt / 1000.0
             self.speed_m_s = math.hypot(msg.vx, msg.vy) / 100.0
             if msg.hdg != 65535:
                 self.heading_deg = msg.hdg / 100.0
+            self.fix = Fix(self.lat, self.lon, self.time_boot_ms, self.alt_m, self.heading_deg, self.roll_deg,
+                           self.pitch_deg)
             self.updated_monotonic = time.monotonic()
         elif kind == "ATTITUDE":
             self.roll_deg, self.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
@@ -150,9 +165,8 @@ class CameraStream:
             return f"waiting for MAVLink on {self.cfg.mavlink}", None
         if time.monotonic() - t.updated_monotonic > self.cfg.stale_after_s:
             return "telemetry lost", None
-        lat, lon, time_boot_ms = fix
-        x, y = self.frame.to_local(lon, lat)
-        return Pose(float(x), float(y), t.alt_m, t.heading_deg, t.roll_deg, t.pitch_deg), time_boot_ms
+        x, y = self.frame.to_local(fix.lon, fix.lat)
+        return Pose(float(x), float(y), fix.alt_m, fix.heading_deg, fix.roll_deg, fix.pitch_deg), fix.time_boot_ms
 
     def render_jpeg(self, index: int) -> bytes:
         pose, time_boot_ms = self.pose_and_time()
@@ -342,4 +356,6 @@ def serve(cfg: StreamConfig) -> None:
     if cfg.host not in ("127.0.0.1", "localhost", "::1"):
         raise StreamError(f"the camera serves on loopback only, not {cfg.host}")
     scenario = read_scenario(cfg.scenario_path)
+    if cfg.render_workers > 1:  # frames in parallel, each on one OpenCV thread: less hand-off overhead
+        cv2.setNumThreads(1)
     asyncio.run(run(scenario, cfg))

@@ -124,3 +124,25 @@ def test_bench_paper_refuses_a_sampling_out_of_range() -> None:
                           cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--frames-per-footprint" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(("total_s", "cores", "fps"), [(0.1, 2, 16.0), (0.125, 2, 12.8), (0.1, 1, 8.0)])
+def test_sustainable_fps_spends_a_share_of_the_cores(total_s: float, cores: int, fps: float) -> None:
+    from sitl.frame_budget import FrameCost, sustainable_fps
+
+    cost = FrameCost(total_s / 2, total_s / 4, total_s / 8, total_s / 8, 3840, 2160)
+    assert cost.total_s == pytest.approx(total_s)
+    assert sustainable_fps(cost, cores) == pytest.approx(fps)
+
+
+def test_frame_budget_measures_every_stage_on_the_planned_flight(tmp_path: Path) -> None:
+    from sitl.frame_budget import measure_frame_cost
+
+    yard = tiny_yard(tmp_path / "tiny.geojson")
+    for argv in (["sitl.cli", "scenario", str(yard), "--products", "5", "-o", str(tmp_path / "scenario.json")],
+                 ["planner.cli", "plan", str(yard), "-o", str(tmp_path)]):
+        subprocess.run([sys.executable, "-m", *argv], cwd=REPO, check=True, capture_output=True, timeout=120)
+    cost = measure_frame_cost(tmp_path / "scenario.json", tmp_path / "plan.json", "indoor", 0, frames=2)
+    assert (cost.image_w_px, cost.image_h_px) == (3840, 2160)
+    assert min(cost.render_s, cost.encode_s, cost.decode_s, cost.scan_s) > 0
+    assert "CPU per 3840x2160 frame" in cost.describe()

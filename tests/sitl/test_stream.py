@@ -40,6 +40,19 @@ def test_telemetry_reads_position_and_attitude() -> None:
     assert t.speed_m_s == pytest.approx(5.0) and t.roll_deg == pytest.approx(3) and t.pitch_deg == pytest.approx(-2)
 
 
+def test_a_fix_keeps_the_attitude_known_when_its_position_arrived() -> None:
+    """As the daemon pairs them by time_boot_ms: an ATTITUDE after the position is the next fix's."""
+    from pymavlink.dialects.v20 import common as mav
+
+    t = Telemetry()
+    t.apply(mav.MAVLink_attitude_message(90, math.radians(1), 0, 0, 0, 0, 0))
+    t.apply(mav.MAVLink_global_position_int_message(100, 514300000, 67600000, 0, 6500, 0, 0, 0, 9000))
+    t.apply(mav.MAVLink_attitude_message(110, math.radians(4), 0, 0, 0, 0, 0))
+    assert t.fix is not None and t.fix.time_boot_ms == 100 and t.fix.roll_deg == pytest.approx(1)
+    t.apply(mav.MAVLink_global_position_int_message(200, 514300001, 67600000, 0, 6500, 0, 0, 0, 9000))
+    assert t.fix.time_boot_ms == 200 and t.fix.roll_deg == pytest.approx(4)
+
+
 def wait_http(url: str, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
