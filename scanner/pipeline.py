@@ -296,7 +296,7 @@ def _tag(code: FoundCode, gray: np.ndarray | None = None) -> tuple[Tag, bool]:
     brings the corners within ~0.1 px but still reads the side 0.2–0.6 % short (pulled by the
     finder's inner edge), and the side sets each tag's distance, hence every metric offset.
     So the sub-pixel corners only seed `scanner.finders.finder_geometry`, whose finder
-    centroids give the side within ~0.01 % and the centre within ~0.02 px.
+    centroids give the side within ~0.07 % (no bias) and the centre within ~0.03 px.
     Returns the tag and whether the sub-pixel geometry succeeded.
     """
     centre, side = tag_geometry(code.corners_px)
