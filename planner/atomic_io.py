@@ -1,4 +1,4 @@
-"""Atomic, durable file writes shared by every package.
+"""File I/O shared by every package: atomic, durable writes, and JSON reads that fail in one line.
 
 A reader (a person, the scanner daemon, a crashed-and-restarted job) sees either the old
 file or the new one, never a torn one: the data goes to a temporary file in the target's
@@ -39,3 +39,15 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
 def write_json_atomic(path: str | os.PathLike[str], obj: Any, indent: int | None = 1) -> None:
     """Replace `path` with `obj` as strict JSON (no NaN) plus a final newline, atomically."""
     write_text_atomic(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")
+
+
+def read_json(path: str | os.PathLike[str], error: type[Exception]) -> Any:
+    """The JSON document in `path`; raises `error` with one line naming the file when it cannot
+    be read or is not JSON."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise error(f"{p}: not JSON: {exc}") from None

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from planner.atomic_io import write_text_atomic
+from planner.atomic_io import write_json_atomic
 from planner.errors import PlanFileError
 from planner.model import Route, Sortie, Waypoint
 
@@ -241,8 +241,7 @@ def _sortie(data: dict[str, Any]) -> SortieSpec:
 
 def save_state(path: Path, state: FlightState) -> None:
     """Write `state` to `path` atomically and durably."""
-    text = json.dumps(state_to_json(state), indent=1, allow_nan=False)
-    write_text_atomic(path, text)
+    write_json_atomic(path, state_to_json(state))
 
 
 def load_state(path: Path) -> FlightState | None:

@@ -371,5 +371,5 @@ def path_feature_collection(plan: Plan) -> dict[str, Any]:
 
 def write_path_geojson(path: str | os.PathLike[str], plan: Plan) -> None:
     """Write path.geojson atomically."""
-    from planner.atomic_io import write_text_atomic
-    write_text_atomic(path, json.dumps(path_feature_collection(plan), indent=1) + "\n")
+    from planner.atomic_io import write_json_atomic
+    write_json_atomic(path, path_feature_collection(plan))

@@ -28,7 +28,7 @@ from typing import Any
 import shapely
 from shapely.geometry import mapping, shape
 
-from planner.atomic_io import write_text_atomic
+from planner.atomic_io import read_json, write_json_atomic
 from planner.camera import CameraModel, px_per_module
 from planner.energy import EnergyModel
 from planner.errors import PlanFileError
@@ -123,7 +123,7 @@ def write_plan(outdir: str | os.PathLike[str], plan: Plan) -> Path:
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / PLAN_FILE
-    write_text_atomic(path, json.dumps(plan_to_dict(plan), indent=1, allow_nan=False) + "\n")
+    write_json_atomic(path, plan_to_dict(plan))
     return path
 
 
@@ -139,12 +139,7 @@ def read_plan(path: str | os.PathLike[str]) -> Plan:
     p = Path(path)
     if p.is_dir():
         p = p / PLAN_FILE
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise PlanFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PlanFileError(f"{p}: not JSON: {exc}") from None
+    doc = read_json(p, PlanFileError)
     try:
         return plan_from_dict(doc)
     except PlanFileError as exc:

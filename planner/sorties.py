@@ -96,12 +96,8 @@ def split_route(route: Route, dock_xy: XY, free_area: Area, energy_model: Energy
     Raises `InfeasiblePlan` when a sortie cannot make `overlap_m` + 0.5 m of progress, and
     `ParameterError` on out-of-range parameters.
     """
-    _check_params(battery_wh, reserve, speed_m_s, altitude_m, overlap_m, corner_s)
-    profile = FlightProfile(energy_model, speed_m_s, altitude_m, corner_s)
-    budget_wh = battery_wh * (1.0 - reserve)
-    finder = _HomingFinder(finder or PathFinder(free_area))
-    dock = (float(dock_xy[0]), float(dock_xy[1]))
-    entry = entry_point(free_area, dock)
+    profile, budget_wh, finder, dock, entry = _setup(dock_xy, free_area, energy_model, battery_wh, reserve,
+                                                     speed_m_s, altitude_m, overlap_m, corner_s, finder)
     passes = _passes(route)
     finder.prefetch([w.xy for p in passes for w in p if w.swath is not None], entry)
     cores: list[list[Waypoint]] = []
@@ -137,12 +133,8 @@ def plan_sorties(swaths: Sequence[Swath], dock_xy: XY, free_area: Area, energy_m
     before the cut. Parameters and output are as for `split_route`; `route_of(result)` is the
     plan's full route.
     """
-    _check_params(battery_wh, reserve, speed_m_s, altitude_m, overlap_m, corner_s)
-    profile = FlightProfile(energy_model, speed_m_s, altitude_m, corner_s)
-    budget_wh = battery_wh * (1.0 - reserve)
-    finder = _HomingFinder(finder or PathFinder(free_area))
-    dock = (float(dock_xy[0]), float(dock_xy[1]))
-    entry = entry_point(free_area, dock)
+    profile, budget_wh, finder, dock, entry = _setup(dock_xy, free_area, energy_model, battery_wh, reserve,
+                                                     speed_m_s, altitude_m, overlap_m, corner_s, finder)
     finder.prefetch([xy for s in swaths for xy in (s.a_xy, s.b_xy)], entry)
     ends = SwathEnds(swaths)
     cores: list[list[Waypoint]] = []
@@ -175,6 +167,17 @@ def route_of(sorties: Sequence[Sortie]) -> Route:
 
 
 # --------------------------------------------------------------------------- internals
+
+
+def _setup(dock_xy: XY, free_area: Area, energy_model: EnergyModel, battery_wh: float, reserve: float,
+           speed_m_s: float, altitude_m: float, overlap_m: float, corner_s: float,
+           finder: PathFinder | None) -> tuple[FlightProfile, float, _HomingFinder, XY, XY]:
+    """What both splitters start from: (profile, energy budget, finder, dock, entry point)."""
+    _check_params(battery_wh, reserve, speed_m_s, altitude_m, overlap_m, corner_s)
+    profile = FlightProfile(energy_model, speed_m_s, altitude_m, corner_s)
+    dock = (float(dock_xy[0]), float(dock_xy[1]))
+    return (profile, battery_wh * (1.0 - reserve), _HomingFinder(finder or PathFinder(free_area)), dock,
+            entry_point(free_area, dock))
 
 
 def _check_params(battery_wh: float, reserve: float, speed_m_s: float, altitude_m: float,

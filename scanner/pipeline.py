@@ -301,8 +301,9 @@ def _tag(code: FoundCode, gray: np.ndarray | None = None) -> tuple[Tag, bool]:
     """
     centre, side = tag_geometry(code.corners_px)
     exact = False
-    if gray is not None and side / code.modules >= 2.0:
-        found = finder_geometry(gray, _subpixel_corners(gray, code, side / code.modules), code.modules)
+    module_px = side / code.modules
+    if gray is not None and module_px >= 2.0:
+        found = finder_geometry(gray, _subpixel_corners(gray, code, module_px), code.modules)
         if found is not None and abs(found[1] - side) < 0.05 * side:
             (centre, side), exact = found, True
     return Tag(code.text, code.corners_px, centre, side, side / code.modules), exact

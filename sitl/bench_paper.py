@@ -179,13 +179,13 @@ def command_for(rows: list[Row]) -> str:
                                                                                   r.products))]
     everything = sum(len(v) for v in PAPER.values())
     cmd = "yard-sitl bench-paper" + ("" if len(names) == everything else f" --presets {','.join(names)}")
-    sampling = sorted({r.frames_per_footprint for r in rows})
-    if sampling and sampling != [DEFAULT_FRAMES_PER_FOOTPRINT]:
-        cmd += " --frames-per-footprint " + "/".join(f"{v:g}" for v in sampling)
+    if rows and {r.frames_per_footprint for r in rows} != {DEFAULT_FRAMES_PER_FOOTPRINT}:
+        cmd += " --frames-per-footprint " + _sampling(rows)
     return cmd
 
 
 def _sampling(rows: list[Row]) -> str:
+    """The rows' frames per footprint, e.g. "10" or "3/10"."""
     return "/".join(f"{v:g}" for v in sorted({r.frames_per_footprint for r in rows})) or "–"
 
 

@@ -27,7 +27,6 @@ Everything here is pure: dicts in, an `Evaluation` out. Files are read and writt
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import asdict, dataclass, field
@@ -316,16 +315,11 @@ def run_eval_files(twin_path: str | os.PathLike[str], scenario_path: str | os.Pa
                    output_stem: str | os.PathLike[str] | None = None, tau_m: float | None = None,
                    margin_m: float = DEFAULT_MARGIN_M, label: str | None = None) -> str:
     """Evaluate files; write <stem>.json and <stem>.md atomically; return the Markdown."""
-    from planner.atomic_io import write_json_atomic, write_text_atomic
+    from planner.atomic_io import read_json, write_json_atomic, write_text_atomic
     from sitl.scenario_io import read_scenario
 
     tp = Path(twin_path)
-    try:
-        twin = json.loads(tp.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ScenarioError(f"{tp}: cannot read: {exc.strerror or exc}") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ScenarioError(f"{tp}: not valid JSON: {exc}") from None
+    twin = read_json(tp, ScenarioError)
     scenario = read_scenario(scenario_path)
     try:
         e = evaluate(twin, scenario, tau_m, margin_m, label)

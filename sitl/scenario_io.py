@@ -8,7 +8,6 @@ Every product carries both its local position (`x_m`, `y_m` in the frame centred
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any
 
 from shapely.geometry.base import BaseGeometry
 
-from planner.atomic_io import write_json_atomic
+from planner.atomic_io import read_json, write_json_atomic
 from planner.frame import LocalFrame
 from sitl.errors import ScenarioError
 from sitl.scenario import ENVIRONMENTS, Product, RingSpec, Scenario, TagSpec
@@ -161,11 +160,9 @@ def read_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and check a scenario.json. Raises ScenarioError (only) with a one-line message."""
     p = Path(path)
     try:
-        if p.stat().st_size > MAX_SCENARIO_BYTES:
-            raise ScenarioError(f"{p}: file is larger than {MAX_SCENARIO_BYTES // 2**20} MB")
-        d = json.loads(p.read_text(encoding="utf-8"))
+        too_large = p.stat().st_size > MAX_SCENARIO_BYTES
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ScenarioError(f"{p}: not valid JSON: {exc}") from None
-    return scenario_from_dict(d, str(p))
+    if too_large:
+        raise ScenarioError(f"{p}: file is larger than {MAX_SCENARIO_BYTES // 2**20} MB")
+    return scenario_from_dict(read_json(p, ScenarioError), str(p))

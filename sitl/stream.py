@@ -93,7 +93,6 @@ class Telemetry:
     roll_deg: float = 0.0
     pitch_deg: float = 0.0
     speed_m_s: float = 0.0
-    time_boot_ms: int | None = None  # of the GLOBAL_POSITION_INT the position comes from
     fix: Fix | None = None  # swapped in one step: the render thread reads it whole
     updated_monotonic: float | None = None
 
@@ -101,12 +100,11 @@ class Telemetry:
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
             self.lat, self.lon = msg.lat / 1e7, msg.lon / 1e7
-            self.time_boot_ms = int(msg.time_boot_ms)
             self.alt_m = msg.relative_alt / 1000.0
             self.speed_m_s = math.hypot(msg.vx, msg.vy) / 100.0
             if msg.hdg != 65535:
                 self.heading_deg = msg.hdg / 100.0
-            self.fix = Fix(self.lat, self.lon, self.time_boot_ms, self.alt_m, self.heading_deg, self.roll_deg,
+            self.fix = Fix(self.lat, self.lon, int(msg.time_boot_ms), self.alt_m, self.heading_deg, self.roll_deg,
                            self.pitch_deg)
             self.updated_monotonic = time.monotonic()
         elif kind == "ATTITUDE":
