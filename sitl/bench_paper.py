@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.atomic_io import write_json_atomic, write_text_atomic
+from planner.atomic_io import read_json, write_json_atomic, write_text_atomic
 from sitl.errors import DemoError
 
 log = logging.getLogger(__name__)
@@ -85,7 +85,7 @@ def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bo
     from sitl.scenario_io import read_scenario
 
     scenario = read_scenario(workdir / "scenario.json")
-    plan = json.loads((workdir / "plan.json").read_text())
+    plan = read_json(workdir / "plan.json", DemoError)
     speed_m_s, along_m, w_px, h_px = plan_camera(plan)
     fps = speed_m_s * frames_per_footprint / along_m
     flight = load_flight_plan(workdir / "plan.json", scenario)

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from planner.atomic_io import read_json
 from planner.flight_log import FlightLogTail
 from sitl.errors import DemoError
 
@@ -205,13 +206,6 @@ async def wait_for_http(port: int, timeout_s: float) -> None:
             await asyncio.sleep(0.2)
 
 
-def load_json(path: Path, what: str) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise DemoError(f"cannot read the {what} {path}: {exc}") from None
-
-
 def plan_camera(plan: dict[str, Any]) -> tuple[float, float, int, int]:
     """(speed_m_s, along-track footprint in m, image_w_px, image_h_px) from plan.json.
 
@@ -293,7 +287,7 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
     log.info("2/6 plan")
     plan_log = await run_step("plan", command("yard-plan", *plan_args), logs, 300)
     print("\n".join(plan_log.splitlines()[1:]))
-    plan = load_json(out / "plan.json", "plan")
+    plan = read_json(out / "plan.json", DemoError)
     speed_m_s, footprint_h_m, w_px, h_px = plan_camera(plan)
     factor = config.speed_factor or choose_speed_factor(speed_m_s, footprint_h_m, await camera_budget(config, out))
     fps = required_fps(factor, speed_m_s, footprint_h_m)
@@ -360,6 +354,6 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
     await run_step("eval", command("yard-sitl", "eval", str(out / "twin.json"), str(scenario),
                                    "-o", str(eval_stem)), logs, 120)
     table = (eval_stem.with_suffix(".md")).read_text(encoding="utf-8")
-    metrics = load_json(eval_stem.with_suffix(".json"), "evaluation")
+    metrics = read_json(eval_stem.with_suffix(".json"), DemoError)
     return DemoResult(out=out, wall_s=time.monotonic() - started, speed_factor=factor, fps=fps,
                       table_md=table, metrics=metrics, scanner_summary=scan_summary)

@@ -20,11 +20,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from planner.atomic_io import read_json
 from planner.camera import CameraModel
 from scanner.pipeline import Pipeline, PipelineConfig
 from scanner.timecode import draw_timecode
 from sitl.conditions import Condition, condition
-from sitl.demo import load_json, plan_camera
+from sitl.demo import plan_camera
 from sitl.errors import DemoError
 from sitl.poses import load_flight_plan, sample_poses
 from sitl.render import Pose, Renderer, any_in_view
@@ -66,7 +67,7 @@ def measure_frame_cost(scenario_path: Path, plan_path: Path, condition_name: str
                        frames: int = SAMPLE_FRAMES) -> FrameCost:
     """Render, encode, decode and scan `frames` frames of the planned flight with tags in view."""
     scenario = read_scenario(scenario_path)
-    plan = load_json(plan_path, "plan")
+    plan = read_json(plan_path, DemoError)
     speed_m_s, along_m, w_px, h_px = plan_camera(plan)
     camera = CameraModel(image_w_px=w_px, image_h_px=h_px)
     tags_m = np.array([[p.x_m, p.y_m, p.height_m] for p in scenario.products], float).reshape(-1, 3)
