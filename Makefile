@@ -5,7 +5,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 # `make demo` is the whole system on the simulator: vehicle + camera stream, plan, fly, scan, eval.
-.PHONY: install test demo bench clean
+# `make system-deps` apt-installs what the tests need outside pip (Chromium, PostgreSQL, libzbar).
+.PHONY: install test demo bench clean system-deps
 
 install: $(STAMP)
 
@@ -26,3 +27,9 @@ bench: install
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis
+
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
+
+system-deps:
+	$(SUDO) apt-get update
+	$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium postgresql libzbar0

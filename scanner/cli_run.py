@@ -63,6 +63,9 @@ def add_core_options(p: argparse.ArgumentParser) -> None:
     """The scanner-core options `yard-scan run` shares with `frames`: tag size, τ, ids, camera."""
     from scanner.daemon import CORE_OPTION_DEFAULTS as d
 
+    p.add_argument("--tag-height-m", type=float, default=d["tag_height_m"],
+                   help=f"height of the stack tops above the take-off point, where the seen area is drawn "
+                        f"(default {d['tag_height_m']:g}, as yard-plan plan)")
     p.add_argument("--tag-size-m", type=float, default=d["tag_size_m"],
                    help=f"physical edge of the QR symbol (default {d['tag_size_m']})")
     p.add_argument("--tau-px", type=float, default=d["tau_px"], help=f"Algorithm 3 threshold in px (default {d['tau_px']})")
@@ -117,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
                       "frames_processed": c["frames_processed"], "frames_dropped": c["frames_dropped"],
                       "frames_corrupt": c["frames_corrupt"], "frames_skipped_ground": c["frames_skipped_ground"],
                       "frames_skipped_turning": c["frames_skipped_turning"],
+                      "seen_area_m2": twin.get("seen_area_m2"),
                       "pending_uploads": uploader.status.pending if uploader else 0}))
     return 0
 

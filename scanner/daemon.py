@@ -43,6 +43,12 @@ mission sequence number (``daemon.waypoint_basis`` says which).
 Restart: `PipelineCore` keeps the previous twin's evidence and folds the new graph into it with
 `scanner.twin.combine` (the associative merge), so the continued twin is the merge of every
 session's observations.
+
+The twin also carries ``seen_area``: the union of the footprints on the stack-top plane
+(``--tag-height-m`` above the take-off point, as the planner's) of every
+processed frame with a usable pose, as WGS84 GeoJSON, and its size ``seen_area_m2``
+(`scanner.footprint.SeenArea`, built in the core's thread). A warehouse server declares a known
+product missing only inside it, so it is conservative; a restart continues it from the old twin.
 """
 
 from __future__ import annotations
@@ -62,6 +68,7 @@ import numpy as np
 
 from planner.camera import DEFAULT_HFOV_DEG
 from planner.flight_log import FlightLogTail
+from planner.model import TagSpec
 from scanner.direction import DEFAULT_TAU_PX
 from scanner.errors import BadImage, BadTwin, ScannerError
 from scanner.mavlink_io import MavlinkReader
@@ -477,7 +484,7 @@ async def _nap(stop: asyncio.Event, delay_s: float) -> None:
 # ---- the real scanner core ---------------------------------------------------------------
 
 CORE_OPTION_DEFAULTS: dict[str, Any] = {
-    "tag_size_m": 0.20, "tau_px": DEFAULT_TAU_PX, "id_pattern": DEFAULT_ID_PATTERN, "hfov_deg": DEFAULT_HFOV_DEG,
+    "tag_size_m": 0.20, "tag_height_m": TagSpec().height_m, "tau_px": DEFAULT_TAU_PX, "id_pattern": DEFAULT_ID_PATTERN, "hfov_deg": DEFAULT_HFOV_DEG,
 }
 
 
@@ -486,16 +493,24 @@ class PipelineCore:
 
     The previous twin's evidence is kept as is and combined with the live graph's evidence at
     every snapshot (`scanner.twin.combine`, associative), so a restart loses nothing and never
-    counts an observation twice.
+    counts an observation twice. The seen area (`scanner.footprint.SeenArea`) continues the
+    previous twin's ``seen_area`` and grows by every processed frame's footprint.
     """
 
-    def __init__(self, config: Any, previous: dict[str, Any] | None, source_uri: str | None) -> None:
+    def __init__(self, config: Any, previous: dict[str, Any] | None, source_uri: str | None,
+                 tag_height_m: float = 0.0) -> None:
+        from scanner.footprint import SeenArea
         from scanner.graph import TrustGraph
         from scanner.pipeline import Pipeline
         from scanner.twin import evidence_of, twin_parameters
 
         self.pipeline = Pipeline(config)
         self.graph = TrustGraph()
+        # Footprints on the stack-top plane, not the ground: a tag on a stack near a frame's edge
+        # lies outside the smaller stack-top footprint, and a product the camera could not have
+        # seen must not count as looked at.
+        self.seen_area = SeenArea.from_evidence(previous.get("seen_area") if previous is not None else None,
+                                                config.camera, plane_height_m=tag_height_m)
         self.parameters = twin_parameters(config)
         self.source_uri = source_uri
         self._base = evidence_of(previous) if previous is not None else None
@@ -514,6 +529,7 @@ class PipelineCore:
     def process(self, image: np.ndarray, pose: Pose | None, frame_index: int, t_s: float) -> FrameResult:
         result = self.pipeline.process_frame(image, pose, frame_index, t_s)
         self.graph.update(result)
+        self.seen_area.add(pose, result.width_px, result.height_px)  # after the pipeline: only frames it read
         return result
 
     def twin(self, extra: dict[str, Any]) -> dict[str, Any]:
@@ -523,6 +539,9 @@ class PipelineCore:
         if self._base is not None:
             evidence = combine(self._base, evidence)
         twin = derive(evidence, self.parameters, {"kind": "daemon", "uri": self.source_uri})
+        area = self.seen_area.geojson()
+        twin["seen_area"] = area
+        twin["seen_area_m2"] = round(self.seen_area.area_m2, 3) if area is not None else None
         twin.update(extra)
         return twin
 
@@ -552,7 +571,8 @@ def make_core(args: Any, previous: dict[str, Any] | None) -> PipelineCore:
         id_pattern=args.id_pattern or d["id_pattern"],
         camera=CameraModel(hfov_deg=args.hfov_deg or d["hfov_deg"]),
     )
-    return PipelineCore(config, previous, getattr(args, "source", None))
+    return PipelineCore(config, previous, getattr(args, "source", None),
+                        tag_height_m=getattr(args, "tag_height_m", d["tag_height_m"]))
 
 
 def load_previous(path: Path) -> dict[str, Any] | None:

@@ -24,7 +24,13 @@ class SourceError(ScannerError):
 
 
 class BadTwin(ScannerError):
-    """A twin file that is unreadable, fails its schema, or cannot be merged with another."""
+    """A twin file that is unreadable, fails its schema, or cannot be merged with another.
+
+    `pointer` is the JSON Pointer of the member that fails the schema, when one does."""
+
+    def __init__(self, message: str, *, pointer: str | None = None) -> None:
+        super().__init__(message)
+        self.pointer = pointer
 
 
 class DecoderUnavailable(ScannerError):

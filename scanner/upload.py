@@ -3,8 +3,11 @@
 Every twin handed to `Uploader.submit` is first written atomically into the outbox folder
 (``NNNNNNNN-<reason>.json``, in submission order); `Uploader.run` then POSTs the oldest file as
 ``application/json`` with ``Authorization: Bearer <token>`` and deletes it only once the server
-answers 2xx. Anything else — a refused connection, a timeout, a 5xx or a 4xx — keeps the file
-and retries it with exponential backoff (`backoff_initial_s` doubling up to `backoff_max_s`).
+answers 2xx. A refused connection, a timeout, a 5xx, 408 or 429 keeps the file and retries it
+with exponential backoff (`backoff_initial_s` doubling up to `backoff_max_s`). Any other 4xx
+is the server's final word on that twin (a bad token, an unknown yard, a schema violation):
+the file moves to ``dead/`` in the outbox with one error line and the queue goes on, so one
+refused twin never holds back the ones after it.
 A restarted uploader finds the files left in the outbox and drains them first, so an accepted
 twin is never lost and never reordered.
 
@@ -16,12 +19,14 @@ and other transports can be injected.
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 import json
 import logging
 import os
 import re
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -35,6 +40,7 @@ log = logging.getLogger(__name__)
 
 OUTBOX_NAME = re.compile(r"^(\d{8})-[a-z0-9-]+\.json$")
 TOKEN_ENV = "YARDSCAN_TOKEN"
+DEAD_LETTER = "dead"
 STOP_POLL_S = 0.2
 
 
@@ -83,10 +89,26 @@ def read_token(token_file: str | os.PathLike[str] | None, env: Mapping[str, str]
     return token or None
 
 
-def check_upload_url(url: str) -> str:
+def check_upload_url(url: str, token: str | None = None) -> str:
+    """`url` if usable; with a `token`, only HTTPS or plain HTTP to a loopback address, so a
+    bearer token never crosses a network in the clear."""
     if not re.match(r"^https?://[^/\s]+", url):
         raise UploadError(f"--upload needs an http:// or https:// URL, got {url!r}")
+    if token and urllib.parse.urlsplit(url).scheme == "http" and not _is_loopback(urllib.parse.urlsplit(url).hostname):
+        raise UploadError(f"refusing to send the upload token over plain HTTP to {redact_url(url)}: "
+                          "use https://, or http:// to a loopback address (127.0.0.1, ::1, localhost)")
     return url
+
+
+def _is_loopback(host: str | None) -> bool:
+    if host is None:
+        return False
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def redact_url(url: str) -> str:
@@ -110,6 +132,14 @@ class Outbox:
     def pending(self) -> list[Path]:
         return sorted(p for p in self.folder.iterdir() if OUTBOX_NAME.match(p.name))
 
+    def bury(self, path: Path) -> Path:
+        """Move a refused payload to the ``dead/`` folder beside the queue (kept, never retried)."""
+        dead = self.folder / DEAD_LETTER
+        dead.mkdir(exist_ok=True)
+        target = dead / path.name
+        os.replace(path, target)
+        return target
+
     def put(self, body: bytes, reason: str) -> Path:
         files = self.pending()
         seq = int(OUTBOX_NAME.match(files[-1].name).group(1)) + 1 if files else 1
@@ -119,18 +149,26 @@ class Outbox:
         return path
 
 
+def is_final_refusal(status: int) -> bool:
+    """A 4xx the server will give again however often the same twin is sent (bad token, unknown
+    yard, schema violation, too large). 408 and 429 mean "later", so they are retried."""
+    return 400 <= status < 500 and status not in (408, 425, 429)
+
+
 @dataclass
 class UploadStatus:
     sent: int = 0
+    dead: int = 0
     failures: int = 0
     pending: int = 0
     last_status: int | None = None
 
     @property
     def label(self) -> str:
+        refused = f", {self.dead} refused" if self.dead else ""
         if self.pending == 0:
-            return "ok" if self.sent else "idle"
-        return f"{self.pending} queued"
+            return ("ok" if self.sent else "idle") + refused
+        return f"{self.pending} queued{refused}"
 
 
 class Uploader:
@@ -147,7 +185,7 @@ class Uploader:
         backoff_initial_s: float = 1.0,
         backoff_max_s: float = 60.0,
     ) -> None:
-        self.url = check_upload_url(url)
+        self.url = check_upload_url(url, token)
         self.outbox = Outbox(outbox_dir)
         self._token = token
         self.transport: Transport = transport or UrllibTransport()
@@ -216,6 +254,13 @@ class Uploader:
                     log.warning("upload to %s recovered", redact_url(self.url))
                     self._failing = False
                 log.info("uploaded %s to %s (HTTP %d)", path.name, redact_url(self.url), status)
+                continue
+            if status is not None and is_final_refusal(status):
+                dead = self.outbox.bury(path)
+                self.status.dead += 1
+                self.status.pending = len(self.outbox.pending())
+                log.error("upload of %s refused by %s with HTTP %d: moved to %s; the queue goes on",
+                          path.name, redact_url(self.url), status, dead)
                 continue
             self.status.failures += 1
             self.status.pending = len(self.outbox.pending())

@@ -34,6 +34,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--battery-wh", type=float, default=None, help="battery for plan and vehicle (default: the planner's 77)")
     p.add_argument("--timeout-s", type=float, default=d.timeout_s, help=f"give up on the flight after this (default {d.timeout_s:.0f})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-serve", dest="serve", action="store_false",
+                   help="at the end, do not keep the warehouse serving the demo yard (it does so only in a terminal)")
     p.set_defaults(run=run_demo_cmd)
 
     p = sub.add_parser(
@@ -89,7 +91,11 @@ def run_bench_cmd(args: argparse.Namespace) -> int:
 
 
 def run_demo_cmd(args: argparse.Namespace) -> int:
-    from sitl.demo import DemoConfig, run_demo
+    import contextlib
+    import subprocess
+    import sys
+
+    from sitl.demo import DemoConfig, command, run_demo
 
     if args.products is not None and args.products < 1:
         raise ScenarioError("--products must be at least 1")
@@ -107,6 +113,25 @@ def run_demo_cmd(args: argparse.Namespace) -> int:
     if s:
         print(f"\nscanner: {s.get('frames_processed', 0)} frames processed, {s.get('frames_dropped', 0)} dropped, "
               f"{s.get('frames_skipped_ground', 0)} on the ground, {s.get('frames_corrupt', 0)} corrupt")
+    w = result.warehouse
+    if w:
+        y = w["yard"]
+        print(f"\nwarehouse: {len(w['flights'])} flight(s) stored, {y['products']} products, "
+              f"{y['open_verifications']} to verify")
+        for f in reversed(w["flights"]):
+            c = f["changes"]
+            print(f"  flight {f['id']} from {f['drone']}: {f['products']} products, {c['appeared']} appeared, "
+                  f"{c['moved']} moved, {c['missing']} missing, seen area {f['seen_area_m2'] or 0:.0f} m²")
     print(f"demo finished in {result.wall_s:.0f} s at speed factor {result.speed_factor:g} "
           f"({result.fps:.1f} fps); outputs in {result.out}/")
+    if w:
+        print(f"\nthe demo yard in the warehouse: {w['url']}")
+        print(f"  sign in with the operator token in {w['operator_token_file']}")
+        if args.serve and sys.stdin.isatty():
+            print("  serving it until Ctrl-C", flush=True)
+            with contextlib.suppress(KeyboardInterrupt):
+                subprocess.run(command("yard-warehouse", "serve", "--db", w["db"], "--port", str(w["port"])),
+                               check=False)
+        else:
+            print(f"  to open it later: yard-warehouse serve --db {w['db']} --port {w['port']}")
     return 0

@@ -15,6 +15,11 @@ Steps (each a real command; their output goes to ``OUT/logs/<step>.log``):
    stopped, and ``yard-sitl eval`` compares the twin with the ground truth and prints the
    paper-style table.
 
+Beside them runs the warehouse (``yard-warehouse serve`` on an SQLite file ``OUT/warehouse.db``,
+with the demo yard registered as ``demo`` and one drone and one operator token in
+``OUT/*.token``): the daemon uploads its twin there after every sortie and at exit, as on a
+real airframe, and the demo ends with the yard's state as the warehouse reports it.
+
 Frame rate. Between two frames the ground must move less than a third of the footprint along
 track, so the camera rate scales with the speed factor F:
 ``fps = F · speed_m_s / (footprint_h_m / 3)``. `choose_speed_factor` picks the largest F whose
@@ -48,6 +53,8 @@ from sitl.errors import DemoError
 log = logging.getLogger(__name__)
 
 DEFAULT_YARD = Path("missions/demo-yard.geojson")
+DEMO_YARD_ID = "demo"
+WAREHOUSE_PORT = 8080  # when free; else any free port
 DEFAULT_OUT = Path("out/demo")
 FOOTPRINT_FRACTION = 1.0 / 3.0
 STOP_TIMEOUT_S = 20.0
@@ -89,6 +96,7 @@ class DemoResult:
     table_md: str
     metrics: dict[str, Any] = field(default_factory=dict)
     scanner_summary: dict[str, Any] = field(default_factory=dict)
+    warehouse: dict[str, Any] = field(default_factory=dict)
 
 
 def free_port(kind: int) -> int:
@@ -113,7 +121,8 @@ def command(tool: str, *args: str) -> list[str]:
     script = Path(sys.executable).parent / tool
     if script.exists():
         return [str(script), *args]
-    module = {"yard-plan": "planner.cli", "yard-scan": "scanner.cli", "yard-sitl": "sitl.cli"}[tool]
+    module = {"yard-plan": "planner.cli", "yard-scan": "scanner.cli", "yard-sitl": "sitl.cli",
+              "yard-warehouse": "warehouse.cli"}[tool]
     return [sys.executable, "-m", module, *args]
 
 
@@ -188,7 +197,7 @@ async def run_step(name: str, argv: list[str], log_dir: Path, timeout_s: float) 
     return p.log_path.read_text(encoding="utf-8", errors="replace")
 
 
-async def wait_for_http(port: int, timeout_s: float) -> None:
+async def wait_for_http(port: int, timeout_s: float, what: str = "the camera stream") -> None:
     """Until something accepts TCP connections on 127.0.0.1:`port`."""
     deadline = time.monotonic() + timeout_s
     while True:
@@ -201,9 +210,62 @@ async def wait_for_http(port: int, timeout_s: float) -> None:
             return
         except (OSError, TimeoutError):
             if time.monotonic() > deadline:
-                raise DemoError(f"the camera stream did not come up on 127.0.0.1:{port} "
+                raise DemoError(f"{what} did not come up on 127.0.0.1:{port} "
                                 f"within {timeout_s:.0f} s") from None
             await asyncio.sleep(0.2)
+
+
+def warehouse_port() -> int:
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", WAREHOUSE_PORT))
+        return WAREHOUSE_PORT
+    except OSError:
+        return free_port(socket.SOCK_STREAM)
+
+
+def write_secret(path: Path, text: str) -> None:
+    """A token file only its owner can read."""
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text + "\n")
+
+
+async def prepare_warehouse(out: Path, yard: Path, logs: Path) -> tuple[str, Path, Path]:
+    """A fresh warehouse database with the demo yard and two tokens: (db URL, drone token file,
+    operator token file)."""
+    db_path = out / "warehouse.db"
+    for suffix in ("", "-wal", "-shm"):
+        Path(f"{db_path}{suffix}").unlink(missing_ok=True)
+    url = f"sqlite:///{db_path.resolve()}"
+    await run_step("warehouse-migrate", command("yard-warehouse", "migrate", "--db", url), logs, 120)
+    await run_step("warehouse-yard", command("yard-warehouse", "yard", "add", str(yard), "--id", DEMO_YARD_ID,
+                                             "--db", url), logs, 120)
+    files = []
+    for name, role in (("demo-drone", "drone"), ("demo-operator", "operator")):
+        text = await run_step(f"warehouse-token-{role}", command("yard-warehouse", "token", "add", name, "--role",
+                                                                role, "--db", url), logs, 120)
+        token = next((line.strip() for line in text.splitlines() if line.startswith("ysw_")), None)
+        if token is None:
+            raise DemoError(f"yard-warehouse token add printed no token (log: {logs}/warehouse-token-{role}.log)")
+        write_secret(out / f"{role}.token", token)
+        files.append(out / f"{role}.token")
+    return url, files[0], files[1]
+
+
+def warehouse_report(base_url: str, operator_token_file: Path) -> dict[str, Any]:
+    """The demo yard as the warehouse reports it: counts, flights and the last flight's changes."""
+    import httpx
+
+    headers = {"Authorization": f"Bearer {operator_token_file.read_text(encoding='utf-8').strip()}"}
+    api = f"{base_url}/api/v1/yards/{DEMO_YARD_ID}"
+    try:
+        yard = httpx.get(api, headers=headers, timeout=10).raise_for_status().json()
+        flights = httpx.get(f"{api}/flights", headers=headers, timeout=10).raise_for_status().json()["items"]
+    except httpx.HTTPError as exc:
+        raise DemoError(f"the warehouse did not answer: {exc}") from None
+    return {"yard": yard, "flights": flights, "url": f"{base_url}/yards/{DEMO_YARD_ID}"}
 
 
 def plan_camera(plan: dict[str, Any]) -> tuple[float, float, int, int]:
@@ -308,7 +370,15 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
                    "--port", str(ports.stream_tcp), "--fps", f"{fps:.2f}", "--render-workers", "2"]
     children: list[Process] = []
     scan_summary: dict[str, Any] = {}
+    warehouse: dict[str, Any] = {}
+    db_url, drone_token, operator_token = await prepare_warehouse(out, config.yard, logs)
+    wh_port = warehouse_port()
+    wh_base = f"http://127.0.0.1:{wh_port}"
     try:
+        log.info("warehouse on %s", wh_base)
+        children.append(await Process("warehouse", command("yard-warehouse", "serve", "--db", db_url,
+                                                           "--port", str(wh_port)), logs).start())
+        await wait_for_http(wh_port, 60, "the warehouse")
         log.info("3/6 vehicle, 4/6 camera stream")
         vehicle = await Process("vehicle", command("yard-sitl", *vehicle_args), logs).start()
         children.append(vehicle)
@@ -318,6 +388,7 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
         scan_args = ["--source", f"http://127.0.0.1:{ports.stream_tcp}/stream.mjpg",
                      "--mavlink", f"udpin://127.0.0.1:{ports.scanner_udp}",
                      "--out", str(out / "twin.json"), "--flight-log", str(out / "flight-log.jsonl"),
+                     "--upload", f"{wh_base}/api/v1/yards/{DEMO_YARD_ID}/twins", "--token-file", str(drone_token),
                      "--fresh", "--no-progress"]
         log.info("5/6 scanner daemon")
         scanner = await Process("scanner", command("yard-scan", "run", *scan_args), logs).start()
@@ -346,6 +417,8 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
         last = scanner.tail(1)
         with contextlib.suppress(ValueError):
             scan_summary = json.loads(last)
+        warehouse = {**await asyncio.to_thread(warehouse_report, wh_base, operator_token), "db": db_url,
+                     "port": wh_port, "operator_token_file": str(operator_token)}
     finally:
         for p in reversed(children):
             await p.stop()
@@ -356,4 +429,4 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
     table = (eval_stem.with_suffix(".md")).read_text(encoding="utf-8")
     metrics = read_json(eval_stem.with_suffix(".json"), DemoError)
     return DemoResult(out=out, wall_s=time.monotonic() - started, speed_factor=factor, fps=fps,
-                      table_md=table, metrics=metrics, scanner_summary=scan_summary)
+                      table_md=table, metrics=metrics, scanner_summary=scan_summary, warehouse=warehouse)

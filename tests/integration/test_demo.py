@@ -59,6 +59,19 @@ def test_demo_flies_two_sorties_and_scans_every_product(tmp_path: Path) -> None:
     assert twin["daemon"]["waypoint_basis"] == "route_index" and twin["daemon"]["latency_estimated"]
     assert twin["daemon"]["counters"]["frames_skipped_ground"] > 0
 
+    # The daemon uploaded after each sortie and at exit; the warehouse holds every product once.
+    assert "warehouse: " in proc.stdout and "/yards/demo" in proc.stdout
+    import sqlalchemy as sa
+
+    engine = sa.create_engine(f"sqlite:///{out / 'warehouse.db'}")
+    with engine.connect() as conn:
+        flights = conn.execute(sa.text("SELECT count(*) FROM flights")).scalar_one()
+        stored = {r[0] for r in conn.execute(sa.text("SELECT product_id FROM products"))}
+        area = conn.execute(sa.text("SELECT max(seen_area_m2) FROM flights")).scalar_one()
+    engine.dispose()
+    assert flights >= 2 and stored == truth and area and area > 100
+    assert oct((out / "operator.token").stat().st_mode & 0o777) == "0o600"
+
     metrics = json.loads((out / "eval.json").read_text())
     assert metrics["detected"] == 5 and metrics["relations_judged"] > 0
     for name in ("plan.json", "preview.png", "eval.md", "logs/vehicle.log", "logs/scanner.log", "logs/fly.log"):

@@ -15,7 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
+from shapely.geometry import shape
 
+from planner.camera import CameraModel
 from scanner.daemon import Daemon, DaemonConfig, load_previous, make_core, write_twin
 from scanner.mavlink_io import import_mavutil
 from scanner.twin_io import read_twin, validate_twin
@@ -99,7 +102,10 @@ class Autopilot(threading.Thread):
 
 def core_args() -> argparse.Namespace:
     return argparse.Namespace(tag_size_m=0.20, tau_px=15.0, tau_m=None, id_pattern=None, hfov_deg=None,
-                              source="strip")
+                              source="strip", tag_height_m=TAG_HEIGHT_M)
+
+
+TAG_HEIGHT_M = 1.5
 
 
 async def fly(out: Path, canvas: np.ndarray, zones: tuple[int, int], port: int, previous=None) -> dict:
@@ -126,9 +132,22 @@ async def test_observations_carry_the_waypoint_that_flew_over_them_across_a_rest
     first = await fly(out, canvas, (1, 2), udp_port)
     assert {p["id"] for p in first["products"]} == {k for k, v in truth.items() if v <= 2}
 
+    validate_twin(first)
+    # The autopilot hovers 6.6 m above take-off, heading north, level: every frame's footprint is
+    # the 640 x 480 frame (pixel centres) at the camera's scale on the stack-top plane.
+    gsd_m = (6.6 - TAG_HEIGHT_M) / (CameraModel().focal_px * FRAME_W / 3840)
+    footprint_m2 = (FRAME_W - 1) * gsd_m * (FRAME_H - 1) * gsd_m
+    assert first["seen_area"]["type"] == "Polygon"
+    assert first["seen_area_m2"] == pytest.approx(footprint_m2, rel=1e-3)
+
     previous = load_previous(out)  # a new process: the snapshot on disk is all it has
     twin = await fly(out, canvas, (3, 4), udp_port, previous)
     validate_twin(twin)
+    seen = shape(twin["seen_area"])  # the union of both sessions' (here identical) footprints
+    assert seen.buffer(1e-7).contains(shape(first["seen_area"]))
+    assert twin["seen_area_m2"] == pytest.approx(footprint_m2, rel=1e-3)
+    lonlat = np.array([(p["position"]["lon"], p["position"]["lat"]) for p in twin["products"]])
+    assert shapely.contains_xy(seen, lonlat[:, 0], lonlat[:, 1]).all()  # what was found lies in what was seen
     assert read_twin(out) == json.loads(json.dumps(twin))
     products = {p["id"]: p for p in twin["products"]}
     assert set(products) == set(truth)  # nothing from the first session was lost

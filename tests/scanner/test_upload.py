@@ -141,3 +141,44 @@ def test_bad_url_and_redaction(tmp_path: Path) -> None:
     with pytest.raises(UploadError, match="http"):
         Uploader("ftp://x", tmp_path)
     assert redact_url("https://user:pw@host:8443/a/b?key=v") == "https://host:8443/a/b"
+
+
+@pytest.mark.parametrize(("url", "ok"), [
+    ("https://warehouse.example/api/v1/yards/a/twins", True),
+    ("http://127.0.0.1:8080/api/v1/yards/a/twins", True),
+    ("http://127.8.9.1/x", True),
+    ("http://[::1]:8080/x", True),
+    ("http://localhost:8080/x", True),
+    ("http://warehouse.example/x", False),
+    ("http://10.0.0.5:8080/x", False),
+])
+def test_a_token_goes_only_over_https_or_to_loopback(tmp_path: Path, url: str, ok: bool) -> None:
+    if ok:
+        Uploader(url, tmp_path / "ob", token="secret")
+    else:
+        with pytest.raises(UploadError, match="plain HTTP") as err:
+            Uploader(url, tmp_path / "ob", token="secret")
+        assert "secret" not in str(err.value)
+    Uploader(url, tmp_path / "ob2", token=None)  # without a token any http(s) URL is fine
+
+
+@pytest.mark.parametrize(("status", "dead"), [(422, True), (404, True), (401, True), (413, True),
+                                              (429, False), (408, False), (503, False)])
+async def test_a_final_4xx_goes_to_dead_letters_and_the_queue_goes_on(tmp_path: Path, caplog, status, dead) -> None:
+    answers = [status, 201, 201]
+
+    class Server:
+        def post(self, url, body, headers, timeout_s):
+            return answers.pop(0) if answers else 201
+
+    up = Uploader("https://warehouse.example/twins", tmp_path / "ob", transport=Server(), backoff_initial_s=0.01)
+    first = up.submit({"n": 1}, "sortie-1")
+    up.submit({"n": 2}, "exit")
+    with caplog.at_level(logging.ERROR, logger="scanner.upload"):
+        delivered = await up.drain_once()
+    if dead:
+        assert delivered and up.outbox.pending() == [] and up.status.dead == 1 and up.status.sent == 1
+        assert (tmp_path / "ob" / "dead" / first.name).exists()
+        assert f"HTTP {status}" in caplog.text and "queue goes on" in caplog.text
+    else:
+        assert not delivered and len(up.outbox.pending()) == 2 and up.status.dead == 0

@@ -1,0 +1,59 @@
+"""POST /api/v1/yards/{yard_id}/twins: where the drones' daemons upload their twins."""
+
+from __future__ import annotations
+
+import json
+
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+
+from scanner.errors import BadTwin
+from scanner.twin_io import validate_twin
+from warehouse.api.deps import DB, Drone, now_s
+from warehouse.api.schemas import Error, FlightStored
+from warehouse.errors import BadInput, BadTwinBody, PayloadTooLarge, UnsupportedMediaType
+from warehouse.ingest import store_twin
+
+router = APIRouter(prefix="/api/v1/yards", tags=["twins"])
+
+
+@router.post(
+    "/{yard_id}/twins", status_code=201, response_model=FlightStored,
+    summary="Store a twin (yardscan.twin/1) as a flight of the yard",
+    description="201 with the new flight's id; 200 with the same id when this twin was stored before "
+                "(the daemon's outbox retries). The body is limited to the server's --max-upload-mb "
+                "(default 64 MiB): 413 above it.",
+    responses={200: {"model": FlightStored}, 401: {"model": Error}, 403: {"model": Error},
+               404: {"model": Error}, 413: {"model": Error}, 415: {"model": Error}, 422: {"model": Error}})
+async def upload_twin(yard_id: str, request: Request, db: DB, who: Drone) -> JSONResponse:
+    ctype = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if ctype != "application/json" and not ctype.endswith("+json"):
+        raise UnsupportedMediaType("send the twin as Content-Type: application/json")
+    body = await read_limited(request, request.app.state.settings.max_upload_bytes)
+    try:
+        twin = json.loads(body)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BadInput(f"the body is not JSON: {exc}") from None
+    except RecursionError:
+        raise BadInput("the body is not JSON: nested too deeply") from None
+    try:
+        await run_in_threadpool(validate_twin, twin, "the upload")
+    except BadTwin as exc:
+        raise BadTwinBody(str(exc), path=exc.pointer) from None
+    stored = await run_in_threadpool(store_twin, db, yard_id, twin, who.name, now_s())
+    return JSONResponse({"flight_id": stored.flight_id}, status_code=201 if stored.created else 200)
+
+
+async def read_limited(request: Request, limit_bytes: int) -> bytes:
+    """The request body, or PayloadTooLarge as soon as it passes `limit_bytes`."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit_bytes:
+        raise PayloadTooLarge(f"the body is over the limit of {limit_bytes // 2**20} MiB")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit_bytes:
+            raise PayloadTooLarge(f"the body is over the limit of {limit_bytes // 2**20} MiB")
+        chunks.append(chunk)
+    return b"".join(chunks)
