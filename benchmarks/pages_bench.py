@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import math
 import os
 import platform
 import statistics
@@ -36,9 +37,14 @@ from urllib.parse import quote
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.warehouse.browser import launch, reason_chromium_missing  # noqa: E402
-from tests.warehouse.pages_fixtures import make_app, running_server, seed_warehouse, yard_flights  # noqa: E402
-from tests.warehouse.twins import Flight, grid_positions  # noqa: E402
+from tests.warehouse.browser import launch, reason_chromium_missing
+from tests.warehouse.pages_fixtures import (
+    make_app,
+    running_server,
+    seed_warehouse,
+    yard_flights,
+)
+from tests.warehouse.twins import Flight, grid_positions
 
 TARGET_MS = 1500.0
 TARGET_BYTES = 1_000_000
@@ -57,8 +63,9 @@ def sign_in(page: Any, base_url: str, token: str) -> None:
 
 
 def p95(values: list[float]) -> float:
+    """The nearest-rank 95th percentile."""
     ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, max(0, int(round(0.95 * len(ordered) + 0.5)) - 1))]
+    return ordered[max(0, math.ceil(0.95 * len(ordered)) - 1)]
 
 
 def measure(base_url: str, token: str, yard_id: str, runs: int) -> dict[str, Any]:
@@ -77,7 +84,7 @@ def measure(base_url: str, token: str, yard_id: str, runs: int) -> dict[str, Any
                 ctx = browser.new_context(viewport=VIEWPORT, storage_state=state)
                 page = ctx.new_page()
                 responses: list[Any] = []
-                page.on("response", lambda r: responses.append(r))
+                page.on("response", responses.append)
                 page.goto(url, wait_until="load")
                 page.wait_for_selector("body[data-map-ready='1']", state="attached", timeout=30_000)
                 t = page.evaluate("performance.getEntriesByName('map-drawn')[0].startTime")
@@ -142,12 +149,14 @@ def benchmark(args: argparse.Namespace) -> int:
     print("\n".join(lines))
     for name, enc, dec in files:
         print(f"  {name:<40} {enc / 1000:8.1f} kB gzip {dec / 1000:8.1f} kB")
-    write_results(n_prod, n_rel, drawn, ttfb, transferred, decoded, files, ok_time and ok_bytes, args.runs)
+    load = os.getloadavg()[0]
+    print(f"load average   {load:.2f} (1 min) on {os.cpu_count()} CPUs")
+    write_results(n_prod, n_rel, drawn, ttfb, transferred, decoded, files, ok_time and ok_bytes, args.runs, load)
     return 0 if ok_time and ok_bytes else 1
 
 
 def write_results(n_prod: int, n_rel: int, drawn: list[float], ttfb: list[float], transferred: int, decoded: int,
-                  files: list[tuple[str, int, int]], ok: bool, runs: int) -> None:
+                  files: list[tuple[str, int, int]], ok: bool, runs: int, load: float) -> None:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
@@ -158,10 +167,11 @@ def write_results(n_prod: int, n_rel: int, drawn: list[float], ttfb: list[float]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(f"""# Pages benchmark (`benchmarks/pages_bench.py`)
 
-Date: {dt.datetime.now(dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} · {platform.system()} {platform.release()}
+Date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')} · {platform.system()} {platform.release()}
 {platform.machine()} · os.cpu_count() = {os.cpu_count()} · Python {platform.python_version()} · Chromium {version}
 (headless, system binary) · uvicorn on 127.0.0.1 · SQLite (WAL) · viewport 1280×800 · each run in a fresh
-browser context (cold cache), after one warm-up run.
+browser context (cold cache), after one warm-up run. The machine's 1-minute load average at the end: {load:.2f}
+(the server and Chromium share its {os.cpu_count()} CPUs with whatever else runs).
 
 The yard page `/yards/{{id}}` of a yard with **{n_prod} products and {n_rel} relations**
 (`make_twin(Flight(grid_positions({n_prod}), relations_k=2))`): the outline, one marker per product, the trust

@@ -3,14 +3,16 @@
 For each database (an SQLite file in a temp dir; a throw-away PostgreSQL server from
 tests/warehouse/pg.py, skipped with the reason when its binaries are missing) the real app
 (`warehouse.api.app.create_app`) is served by uvicorn on 127.0.0.1 in a thread
-(tests/warehouse/conftest.py `serve_in_thread`) and driven with httpx over loopback HTTP:
+(tests/warehouse/pages_fixtures.py `running_server`) and driven with httpx over loopback HTTP:
 
 1. Ingest — twins of 1,000 products and ~4,000 relations (tests/warehouse/twins.py,
    ``relations_k=2``), each a new flight (later t_s, positions jittered by ~1 cm, a few
    products moved 2 m): ``POST /api/v1/yards/{id}/twins`` end to end (body upload, JSON
    parse, schema check, storage), median and max; then, on another yard, the same twins'
-   storage alone (`store_twin`) and `validate_twin` and `json.loads` alone. Target:
-   end to end ≤ 0.5 s on SQLite.
+   storage alone (`store_twin`) and `validate_twin` and `json.loads` alone. The handler's own
+   json.loads / validate_twin / store_twin are timed inside the server too (wrapped for the
+   run), and the process's cyclic-GC pauses are summed per upload. Target: end to end ≤ 0.5 s
+   on SQLite.
 2. Reads at scale — a yard of 10,000 products with 50 flights of history (``relations_k=1``).
    By default the first flight and the last few are stored by `store_twin` (real merges, and
    their storage time is reported); the flights in between are cloned with set-based SQL
@@ -19,12 +21,16 @@ tests/warehouse/pg.py, skipped with the reason when its binaries are missing) th
    budget. ``--history real`` stores all 50 with `store_twin`. Then over HTTP: a cursor walk
    over every page of ``GET …/products?limit=50``, ≥ 200 random pages (cursors from the walk,
    some with status / min_trust / q filters), and ≥ 200 ``GET …/products/{pid}`` of random
-   products (each with 50 history rows). Target: p95 ≤ 20 ms each.
+   products (each with 50 history rows). PostgreSQL gets VACUUM (ANALYZE) before the reads
+   (autovacuum would run in the middle of them otherwise); SQLite is left as the app leaves
+   it. Then the yard's current relations are bulk-raised to the real daemon's density (~16 per
+   product) and product histories are measured again. Target: p95 ≤ 20 ms each.
 3. Concurrency — 20 distinct twins of 200 products (each in its own area of the yard, with its
    own seen area, half of them to a second yard), each POSTed twice (the daemon's outbox
    retries), all 40 requests in flight at once from httpx.AsyncClient. Then, through the API:
    exactly 20 flights, both answers of each twin name the same flight, every flight has its 200
    products with that flight as their last sighting; and a direct count of the sightings rows.
+   Baseline: the same 40 requests one after the other to two fresh yards.
 4. A twin from the real scanner daemon (``--twin``, else out/demo/twin.json from `make demo`,
    else any out/**/twin.json, else one made on the spot by the real daemon on a synthetic
    sweep, benchmarks/daemon_soak.py's helpers), posted to missions/demo-yard.geojson
@@ -45,6 +51,7 @@ import asyncio
 import contextlib
 import cProfile
 import datetime as dt
+import gc
 import io
 import json
 import math
@@ -66,21 +73,21 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import httpx  # noqa: E402
-import numpy as np  # noqa: E402
-import sqlalchemy as sa  # noqa: E402
-from tqdm import tqdm as _tqdm  # noqa: E402
+import httpx
+import numpy as np
+import sqlalchemy as sa
+from tqdm import tqdm as _tqdm
 
-from scanner.twin_io import validate_twin  # noqa: E402
-from tests.warehouse.conftest import serve_in_thread  # noqa: E402
-from tests.warehouse.pg import reason_postgres_missing, running_postgres  # noqa: E402
-from tests.warehouse.twins import Flight, grid_positions, make_twin, yard_geojson  # noqa: E402
-from warehouse.api.app import Settings, create_app  # noqa: E402
-from warehouse.auth import add_token  # noqa: E402
-from warehouse.db import Database, migrate  # noqa: E402
-from warehouse.ingest import store_twin  # noqa: E402
-from warehouse.tables import flights, products, sightings  # noqa: E402
-from warehouse.yards import add_yard  # noqa: E402
+from scanner.twin_io import validate_twin
+from tests.warehouse.pages_fixtures import running_server
+from tests.warehouse.pg import reason_postgres_missing, running_postgres
+from tests.warehouse.twins import Flight, grid_positions, make_twin, yard_geojson
+from warehouse.api.app import Settings, create_app
+from warehouse.auth import add_token
+from warehouse.db import Database, migrate
+from warehouse.ingest import store_twin
+from warehouse.tables import flights, products, relations, sightings
+from warehouse.yards import add_yard
 
 DEMO_YARD = ROOT / "missions" / "demo-yard.geojson"
 RESULTS = ROOT / "benchmarks" / "results" / "warehouse_bench.md"
@@ -110,11 +117,13 @@ class Conf:
     conc_twins: int = 20
     conc_products: int = 200
     demo_repeats: int = 3
+    dense_relations_per_product: int = 16  # the daemon's density: ~17,000 relations per 1,000 products
+    dense_requests: int = 100
     profile: bool = True
 
 
 QUICK = Conf(ingest_twins=2, read_products=2000, read_flights=10, read_real_flights=3, read_requests=60,
-             demo_repeats=1, profile=False)
+             demo_repeats=1, dense_requests=40, profile=False)
 
 
 # ---------------------------------------------------------------- small helpers
@@ -132,15 +141,36 @@ def body_of(twin: dict[str, Any]) -> bytes:
     return json.dumps(twin, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
 
 
-def moved_positions(base: dict[str, tuple[float, float]], rng: random.Random, *, jitter_m: float = 0.01,
-                    moved: int = 5, move_m: float = 2.0) -> dict[str, tuple[float, float]]:
-    """`base` with every product jittered by ~`jitter_m` and `moved` of them `move_m` away."""
-    out = {pid: (x + rng.gauss(0, jitter_m), y + rng.gauss(0, jitter_m)) for pid, (x, y) in base.items()}
+def moved_positions(base: dict[str, tuple[float, float]], rng: random.Random, *, moved: int = 5,
+                    move_m: float = 2.0) -> dict[str, tuple[float, float]]:
+    """`base` with `moved` products `move_m` away in random directions."""
+    out = dict(base)
     for pid in rng.sample(sorted(base), min(moved, len(base))):
         x, y = out[pid]
         a = rng.uniform(0, 2 * math.pi)
         out[pid] = (x + move_m * math.cos(a), y + move_m * math.sin(a))
     return out
+
+
+def jitter(twin: dict[str, Any], rng: random.Random, sigma_m: float = 0.01) -> dict[str, Any]:
+    """`twin` with every product's position jittered by ~`sigma_m` (in place; returned).
+
+    Done on the finished twin rather than on make_twin's positions: make_twin pairs grid
+    neighbours by sorting positions by (y, x), so jittering y would reshuffle every row's pairs
+    and make each flight see a new set of relations, which no real yard does."""
+    for p in twin["products"]:
+        dx, dy = rng.gauss(0, sigma_m), rng.gauss(0, sigma_m)
+        pos = p["position"]
+        dlat = dy / 111_320.0
+        dlon = dx / (111_320.0 * math.cos(math.radians(pos["lat"])))
+        pos["lat"] += dlat
+        pos["lon"] += dlon
+        pos["x_m"] += dx
+        pos["y_m"] += dy
+        if p.get("geo"):
+            p["geo"]["lat"] += dlat
+            p["geo"]["lon"] += dlon
+    return twin
 
 
 @dataclass
@@ -198,8 +228,8 @@ def environment(kind: str, tmp: Path) -> Iterator[Env]:
             drone = add_token(conn, "bench-drone", "drone", now)
             operator = add_token(conn, "bench-operator", "operator", now)
         app = create_app(Settings(db_url=url, max_upload_bytes=64 * 2**20), db=db)
-        live = stack.enter_context(contextlib.contextmanager(serve_in_thread)(app))
-        env = Env(kind, url, db, live.url, drone, operator, tmp, version)
+        base_url = stack.enter_context(running_server(app))
+        env = Env(kind, url, db, base_url, drone, operator, tmp, version)
         stack.callback(env.http.close)
         # Warm-up: imports, the compiled schema, the first connections.
         env.add_yard("warm")
@@ -211,25 +241,36 @@ def environment(kind: str, tmp: Path) -> Iterator[Env]:
 
 # ---------------------------------------------------------------- 1. ingest
 
-def ingest_twins(conf: Conf, seed: int = 1) -> list[dict[str, Any]]:
+def ingest_bodies(conf: Conf, seed: int = 1) -> tuple[list[bytes], int, int]:
+    """The ingest twins as JSON bodies, and their product and relation counts. Only the bytes
+    are kept: a few parsed twins held by the benchmark would add ~10,000 tracked objects each
+    to every full garbage collection the server runs, and make its uploads look slower."""
     rng = random.Random(seed)
     base = grid_positions(conf.ingest_products)
-    return [make_twin(Flight(moved_positions(base, rng), t_s=T0_S + k * 3600.0, relations_k=conf.ingest_relations_k))
-            for k in range(conf.ingest_twins)]
+    bodies, n_products, n_relations = [], 0, 0
+    for k in range(conf.ingest_twins):
+        twin = jitter(make_twin(Flight(moved_positions(base, rng), t_s=T0_S + k * 3600.0,
+                                       relations_k=conf.ingest_relations_k)), rng)
+        n_products, n_relations = len(twin["products"]), len(twin["relations"])
+        bodies.append(body_of(twin))
+    return bodies, n_products, n_relations
 
 
-def bench_ingest(env: Env, conf: Conf, twins: list[dict[str, Any]]) -> dict[str, Any]:
-    bodies = [body_of(t) for t in twins]
+def bench_ingest(env: Env, conf: Conf, bodies: list[bytes], n_products: int, n_relations: int) -> dict[str, Any]:
     env.add_yard("ingest-http")
     env.add_yard("ingest-direct")
-    e2e, statuses = [], Counter()
-    with server_timers() as inside:
+    gc.collect()
+    e2e, statuses, gc_full, gc_all = [], Counter(), [], []
+    with server_timers() as inside, gc_pauses() as pauses:
         for body in tqdm(bodies, desc=f"{env.kind}: ingest over HTTP"):
+            pauses.clear()
             s, r = env.post_twin("ingest-http", body)
             statuses[r.status_code] += 1
             if r.status_code != 201:
                 raise RuntimeError(f"upload answered {r.status_code}: {r.text[:300]}")
             e2e.append(s)
+            gc_full.append(sum(d for g, d in pauses if g == 2))
+            gc_all.append(sum(d for _, d in pauses))
     if not all(len(v) == len(e2e) for v in inside.values()):
         raise RuntimeError(f"server-side timers saw {({k: len(v) for k, v in inside.items()})} for {len(e2e)} uploads")
     rest = [e - sum(inside[k][i] for k in inside) for i, e in enumerate(e2e)]
@@ -247,12 +288,31 @@ def bench_ingest(env: Env, conf: Conf, twins: list[dict[str, Any]]) -> dict[str,
         valid.append(t2 - t1)
         store.append(t3 - t2)
     out = {"e2e": e2e, "loads": loads, "validate": valid, "store": store, "statuses": dict(statuses),
-           "server": inside, "rest": rest,
-           "products": len(twins[0]["products"]), "relations": len(twins[0]["relations"]),
+           "server": inside, "rest": rest, "gc_full": gc_full, "gc_all": gc_all,
+           "products": n_products, "relations": n_relations,
            "body_mb": statistics.mean(len(b) for b in bodies) / 1e6}
     if conf.profile:
-        out["profile"] = profile_store(env, twins[-1])
+        out["profile"] = profile_store(env, bodies[-1])
     return out
+
+
+@contextlib.contextmanager
+def gc_pauses() -> Iterator[list[tuple[int, float]]]:
+    """(generation, seconds) of every cyclic-GC collection in the process while inside."""
+    pauses: list[tuple[int, float]] = []
+    started: list[float] = []
+
+    def callback(phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            started.append(time.perf_counter())
+        elif started:
+            pauses.append((info["generation"], time.perf_counter() - started.pop()))
+
+    gc.callbacks.append(callback)
+    try:
+        yield pauses
+    finally:
+        gc.callbacks.remove(callback)
 
 
 @contextlib.contextmanager
@@ -284,10 +344,9 @@ def server_timers() -> Iterator[dict[str, list[float]]]:
         handler.json, handler.validate_twin, handler.store_twin = saved
 
 
-def profile_store(env: Env, twin: dict[str, Any], top: int = 14) -> str:
-    """cProfile of parse + validate + store_twin for `twin` on a fresh yard (not timed)."""
+def profile_store(env: Env, body: bytes, top: int = 14) -> str:
+    """cProfile of parse + validate + store_twin for `body` on a fresh yard (not timed)."""
     env.add_yard("ingest-profile")
-    body = body_of(twin)
     prof = cProfile.Profile()
     prof.enable()
     t = json.loads(body)
@@ -319,7 +378,7 @@ def build_history(env: Env, conf: Conf, yard_id: str, mode: str, seed: int = 2) 
     for k in tqdm(range(n), desc=f"{env.kind}: history {conf.read_products} products × {n} flights"):
         t_s = T0_S + k * DAY_S
         if k in real:
-            twin = make_twin(Flight(moved_positions(base, rng, moved=20), t_s=t_s, relations_k=1))
+            twin = jitter(make_twin(Flight(moved_positions(base, rng, moved=20), t_s=t_s, relations_k=1)), rng)
             t0 = time.perf_counter()
             fid = store_twin(env.db, yard_id, twin, "bench-drone", time.time()).flight_id
             store_s.append(time.perf_counter() - t0)
@@ -347,7 +406,9 @@ def build_history(env: Env, conf: Conf, yard_id: str, mode: str, seed: int = 2) 
                                .where(sightings.c.yard_id == yard_id)).scalar_one()
         n_prod = conn.execute(sa.select(sa.func.count()).select_from(products)
                               .where(products.c.yard_id == yard_id)).scalar_one()
-    return {"products": n_prod, "flights": n, "sightings": n_sight, "real_flights": len(real),
+        n_rel = conn.execute(sa.select(sa.func.count()).select_from(relations)
+                             .where(relations.c.yard_id == yard_id)).scalar_one()
+    return {"products": n_prod, "flights": n, "sightings": n_sight, "yard_relations": n_rel, "real_flights": len(real),
             "cloned_flights": n - len(real), "store_s": store_s, "cloned_s": cloned_s,
             "build_s": time.perf_counter() - t_build, "vacuum_s": settle_s, "relations_per_flight": len(twin["relations"]),
             "ids": sorted(base)}
@@ -435,6 +496,45 @@ def bench_reads(env: Env, conf: Conf, yard_id: str, ids: list[str], flights_expe
             "detail": stats_ms(detail), "bad_statuses": dict(bad), "history_wrong": hist_bad}
 
 
+def densify_relations(db: Database, yard_id: str, ids: list[str], per_product: int) -> int:
+    """Add current relations to the yard until each product has ~`per_product` (to its next
+    per_product/2 neighbours in id order, both ways); returns the yard's relation count."""
+    from sqlalchemy.dialects import postgresql, sqlite
+
+    half = max(1, per_product // 2)
+    rows = [{"yard_id": yard_id, "from_id": a, "to_id": b, "frame": "north-up", "direction": "UP", "trust": 4.0,
+             "observations": 3, "flight_id": 1}
+            for i, x in enumerate(ids) for y in ids[i + 1:i + 1 + half] for a, b in ((x, y), (y, x))]
+    with db.write() as conn:
+        insert = sqlite.insert if conn.dialect.name == "sqlite" else postgresql.insert
+        stmt = insert(relations).on_conflict_do_nothing()
+        for k in range(0, len(rows), 20_000):
+            conn.execute(stmt, rows[k:k + 20_000])
+    if db.dialect == "postgresql":
+        with db.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+            conn.exec_driver_sql("VACUUM (ANALYZE) relations")
+    with db.read() as conn:
+        return int(conn.execute(sa.select(sa.func.count()).select_from(relations)
+                                .where(relations.c.yard_id == yard_id)).scalar_one())
+
+
+def bench_dense_relations(env: Env, conf: Conf, yard_id: str, ids: list[str], seed: int = 6) -> dict[str, Any]:
+    """Product history again after giving the yard the real daemon's relation density."""
+    rng = random.Random(seed)
+    t0 = time.perf_counter()
+    n_rel = densify_relations(env.db, yard_id, ids, conf.dense_relations_per_product)
+    build_s = time.perf_counter() - t0
+    path = f"{API}/{yard_id}/products"
+    for _ in range(5):
+        env.get(f"{path}/{rng.choice(ids)}")
+    times, bad = [], 0
+    for _ in tqdm(range(conf.dense_requests), desc=f"{env.kind}: product history, dense relations"):
+        s, r = env.get(f"{path}/{rng.choice(ids)}")
+        bad += r.status_code != 200
+        times.append(s)
+    return {"yard_relations": n_rel, "build_s": build_s, "detail": stats_ms(times), "bad": bad}
+
+
 def profile_reads(env: Env, yard_id: str, ids: list[str], n: int = 50, top: int = 10) -> str:
     """cProfile of `n` product-history and `n` page reads in-process (read.py, no HTTP)."""
     from warehouse import read
@@ -457,8 +557,8 @@ def profile_reads(env: Env, yard_id: str, ids: list[str], n: int = 50, top: int 
 
 # ---------------------------------------------------------------- 3. concurrency
 
-def concurrency_twins(conf: Conf, yards: tuple[str, str]) -> list[tuple[str, str, dict[str, Any]]]:
-    """(yard, id prefix, twin): twin i goes to yards[i % 2], into its own 24 × 40 m area of the yard."""
+def concurrency_twins(conf: Conf, yards: tuple[str, str]) -> list[tuple[str, str, bytes]]:
+    """(yard, id prefix, body): twin i goes to yards[i % 2], into its own 24 × 40 m area of the yard."""
     out = []
     for i in range(conf.conc_twins):
         j = i // 2
@@ -469,7 +569,7 @@ def concurrency_twins(conf: Conf, yards: tuple[str, str]) -> list[tuple[str, str
         ys = [p[1] for p in pos.values()]
         area = (min(xs) - 0.8, min(ys) - 0.8, max(xs) + 0.8, max(ys) + 0.8)
         twin = make_twin(Flight(pos, t_s=T0_S + 600.0 * i, seen_area_m=area, relations_k=2))
-        out.append((yards[i % 2], prefix, twin))
+        out.append((yards[i % 2], prefix, body_of(twin)))
     return out
 
 
@@ -478,7 +578,7 @@ def bench_concurrency(env: Env, conf: Conf, seed: int = 5) -> dict[str, Any]:
     for y in yards:
         env.add_yard(y)
     work = concurrency_twins(conf, yards)
-    bodies = [body_of(t) for _, _, t in work]
+    bodies = [b for _, _, b in work]
     jobs = [i for i in range(len(work)) for _ in range(2)]
     random.Random(seed).shuffle(jobs)
     headers = {**env.auth("drone"), "Content-Type": "application/json"}
@@ -580,7 +680,12 @@ def make_daemon_twin(tmp: Path, products: int = 40) -> tuple[Path | None, str]:
     try:
         import cv2
 
-        from benchmarks.daemon_soak import SweepSource, draw_yard, free_udp_port, play_vehicle
+        from benchmarks.daemon_soak import (
+            SweepSource,
+            draw_yard,
+            free_udp_port,
+            play_vehicle,
+        )
         from scanner.daemon import Daemon, DaemonConfig, make_core, write_twin
     except Exception as exc:  # noqa: BLE001 - any missing piece means: skip with the reason
         return None, f"cannot run the daemon here ({type(exc).__name__}: {exc})"
@@ -653,9 +758,9 @@ def run_database(kind: str, conf: Conf, history: str, real_twin: tuple[Path | No
             tmp.chmod(0o755)  # the server runs as `nobody` when we are root
         t_start = time.perf_counter()
         with environment(kind, tmp) as env:
-            res: dict[str, Any] = {"version": env.version}
+            res: dict[str, Any] = {"version": env.version, "kind": kind}
             print(f"[{kind}] {env.version}, server {env.base}", flush=True)
-            res["ingest"] = bench_ingest(env, conf, ingest_twins(conf))
+            res["ingest"] = bench_ingest(env, conf, *ingest_bodies(conf))
             i = res["ingest"]
             print(f"[{kind}] ingest {i['products']} products / {i['relations']} relations: end to end median "
                   f"{statistics.median(i['e2e']):.3f} s, max {max(i['e2e']):.3f} s (target {INGEST_TARGET_S} s); "
@@ -675,6 +780,10 @@ def run_database(kind: str, conf: Conf, history: str, real_twin: tuple[Path | No
                   f"product history p50 {rd['detail']['p50']:.1f} ms p95 {rd['detail']['p95']:.1f} ms", flush=True)
             if conf.profile:
                 res["read_profile"] = profile_reads(env, "big", h["ids"])
+            res["dense"] = bench_dense_relations(env, conf, "big", h["ids"])
+            dn = res["dense"]
+            print(f"[{kind}] product history with {dn['yard_relations']} relations in the yard: p50 "
+                  f"{dn['detail']['p50']:.1f} ms p95 {dn['detail']['p95']:.1f} ms", flush=True)
             res["concurrency"] = bench_concurrency(env, conf)
             c = res["concurrency"]
             print(f"[{kind}] concurrency: {c['requests']} uploads in {c['wall_s']:.2f} s, statuses {c['statuses']}, "
@@ -708,6 +817,69 @@ def verdict(ok: bool) -> str:
     return "✓ met" if ok else "✗ NOT met"
 
 
+def reads_conditions(conf: Conf, hist: dict[str, Any], history: str, walk_pages: Any) -> str:
+    if history == "real":
+        built = f"All {hist.get('flights')} flights stored with `store_twin`."
+    else:
+        built = (f"{hist.get('real_flights', '?')} flights (the first and the last "
+                 f"{hist.get('real_flights', 1) - 1}) stored with `store_twin` (jitter, 20 products moved per "
+                 f"flight); the {hist.get('cloned_flights', '?')} in between cloned from the first with "
+                 "`INSERT … SELECT` (sightings and flights rows; no twin bodies or flight_relations, which these "
+                 "reads do not touch), then `flights_seen` raised to match.")
+    return (f"- Reads: a yard of {hist.get('products', '?')} products with {hist.get('flights', '?')} flights "
+            f"({hist.get('sightings', '?')} sightings rows; each flight sights every product, `relations_k=1`, "
+            f"{hist.get('relations_per_flight', '?')} relations per flight, {hist.get('yard_relations', '?')} "
+            f"current relations in the yard). {built} PostgreSQL then gets `VACUUM (ANALYZE)` (what autovacuum "
+            "would do shortly after, done before the reads so it does not compete with them); SQLite is left as "
+            f"the app leaves it (no ANALYZE). Requests: the full cursor walk ({walk_pages} pages of 50), "
+            f"{conf.read_requests} random `GET …/products?limit=50` (60 % plain page at a random cursor, 10 % "
+            "each `status=ok`, `status=moved,verify`, `min_trust=4`, `q=<id prefix>`; 80 % of the filtered ones "
+            f"at a random cursor), {conf.read_requests} `GET …/products/{{pid}}` of random products "
+            f"({hist.get('flights', '?')} history rows each); after 10 warm-up requests of each. Latency measured "
+            "at the client. Then the yard's current relations are raised to the real daemon's density "
+            f"(~{conf.dense_relations_per_product} per product: a 1,000-product daemon twin has ~17,000, "
+            f"benchmarks/daemon_soak.py) by bulk insert, and {conf.dense_requests} product histories are "
+            "requested again.")
+
+
+def target_summary(results: dict[str, dict[str, Any]], kinds: list[str]) -> list[str]:
+    name = {"sqlite": "SQLite", "postgresql": "PostgreSQL"}
+    out = []
+    if "sqlite" in results:
+        e2e = results["sqlite"]["ingest"]["e2e"]
+        ok = max(e2e) <= INGEST_TARGET_S
+        out.append(f"ingest of a 1,000-product twin end to end on SQLite ≤ {INGEST_TARGET_S} s: "
+                   f"{'met' if ok else 'NOT met'} (median {statistics.median(e2e):.3f} s, max {max(e2e):.3f} s)")
+    for key, what in (("pages", "products page"), ("detail", "product with history")):
+        parts = []
+        for k in kinds:
+            p95 = results[k]["reads"][key]["p95"]
+            parts.append(f"{name[k]} {'met' if p95 <= READ_TARGET_MS else 'NOT met'} (p95 {p95:.1f} ms)")
+        out.append(f"{what} p95 ≤ {READ_TARGET_MS:.0f} ms: " + ", ".join(parts))
+    parts = []
+    for k in kinds:
+        d = results[k]["dense"]
+        parts.append(f"{name[k]} {'met' if d['detail']['p95'] <= READ_TARGET_MS else 'NOT met'} "
+                     f"(p95 {d['detail']['p95']:.1f} ms)")
+    out.append(f"product with history p95 ≤ {READ_TARGET_MS:.0f} ms with the daemon's relation density "
+               f"({results[kinds[0]]['dense']['yard_relations']} relations): " + ", ".join(parts))
+    parts = []
+    for k in kinds:
+        c = results[k]["concurrency"]
+        ok = (c["flights_listed"] == c["flights_expected"] == c["distinct_answered"] == c["complete"]
+              == c["sighting_rows_ok"] and not c["non2xx"])
+        parts.append(f"{name[k]} {'none lost, none duplicated, all complete' if ok else 'PROBLEMS (below)'}")
+    out.append("concurrent uploads with retries: " + ", ".join(parts))
+    return out
+
+
+def kind_cell(kind: str) -> Any:
+    def cell(r: dict[str, Any]) -> str:
+        k = r["reads"]["by_kind"][kind]
+        return f"{fmt_ms(k['p50'])} / {fmt_ms(k['p95'])} ({k['n']})"
+    return cell
+
+
 def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Conf, history: str,
            quick: bool, total_s: float) -> str:
     kinds = [k for k in ("sqlite", "postgresql") if k in results]
@@ -729,7 +901,7 @@ def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Co
         "# Warehouse benchmark",
         "",
         f"Made by `benchmarks/warehouse_bench.py{' --quick' if quick else ''}` on "
-        f"{dt.datetime.now(dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}: {os.cpu_count()} cores "
+        f"{dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}: {os.cpu_count()} cores "
         f"(os.cpu_count()), {platform.machine()} Linux {platform.release()}, Python {platform.python_version()}, "
         + ", ".join(results[k]["version"] for k in kinds)
         + f", SQLAlchemy {sa.__version__}, httpx {httpx.__version__}. Whole run {total_s:.0f} s; "
@@ -738,36 +910,23 @@ def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Co
         "",
         "## Conditions",
         "",
-        "- The real app (`create_app`) under uvicorn on 127.0.0.1 in a thread of the benchmark's process; "
-        "httpx over loopback HTTP with keep-alive and a bearer token. Client and server share the GIL; "
-        "request bodies are encoded before the clock starts. Responses over 2 KiB are gzipped (httpx asks for it).",
-        "- SQLite: a file in a temp dir, WAL, `synchronous=FULL` (the warehouse's settings). PostgreSQL: a "
-        "throw-away cluster (tests/warehouse/pg.py: fsync off, synchronous_commit off, shared_buffers 32 MB), "
-        "psycopg 3.",
-        f"- Ingest: {conf.ingest_twins} distinct twins (tests/warehouse/twins.py) of {ing.get('products', '?')} products "
-        f"and {ing.get('relations', '?')} relations (`relations_k={conf.ingest_relations_k}`), "
-        f"{ing.get('body_mb', math.nan):.2f} MB of JSON each, one hour apart, positions jittered ~1 cm and 5 "
-        "products moved 2 m each time; posted in turn to one yard (the first creates 1,000 products, the "
-        "others merge into them). Storage alone, `validate_twin` alone and `json.loads` alone: the same twins, "
-        "in-process, on a second yard.",
-        f"- Reads: a yard of {hist.get('products', '?')} products with {hist.get('flights', '?')} flights "
-        f"({hist.get('sightings', '?')} sightings rows; each flight sights every product, `relations_k=1`, "
-        f"{hist.get('relations_per_flight', '?')} relations per flight). "
-        + (f"All {hist.get('flights')} flights stored with `store_twin`." if history == "real" else
-           f"{hist.get('real_flights', '?')} flights (the first and the last {hist.get('real_flights', 1) - 1}) "
-           f"stored with `store_twin` (jitter, 20 products moved per flight); the {hist.get('cloned_flights', '?')} "
-           "in between cloned from the first with `INSERT … SELECT` (sightings and flights rows; no twin bodies or "
-           "flight_relations, which these reads do not touch), then `flights_seen` raised to match.")
-        + " PostgreSQL then gets `VACUUM (ANALYZE)` (what autovacuum would do shortly after, done before the "
-        "reads so it does not compete with them); SQLite is left as the app leaves it (no ANALYZE)."
-        + f" Requests: the full cursor walk ({any_r.get('reads', {}).get('walk_pages', '?')} pages of 50), "
-        f"{conf.read_requests} random `GET …/products?limit=50` (60 % plain page at a random cursor, 10 % each "
-        f"`status=ok`, `status=moved,verify`, `min_trust=4`, `q=<id prefix>`; 80 % of the filtered ones at a random "
-        f"cursor), {conf.read_requests} `GET …/products/{{pid}}` of random products ({hist.get('flights', '?')} "
-        "history rows each); after 10 warm-up requests of each. Latency measured at the client.",
-        f"- Concurrency: {conf.conc_twins} distinct twins of {conf.conc_products} products (own ids, own area and "
-        f"seen area, half to a second yard), each sent twice: {2 * conf.conc_twins} POSTs in flight at once "
-        "from one httpx.AsyncClient (shuffled order). Checked through the API afterwards.",
+        ("- The real app (`create_app`) under uvicorn on 127.0.0.1 in a thread of the benchmark's process; "
+         "httpx over loopback HTTP with keep-alive and a bearer token. Client and server share the GIL; "
+         "request bodies are encoded before the clock starts. Responses over 2 KiB are gzipped (httpx asks "
+         "for it)."),
+        ("- SQLite: a file in a temp dir, WAL, `synchronous=FULL` (the warehouse's settings). PostgreSQL: a "
+         "throw-away cluster (tests/warehouse/pg.py: fsync off, synchronous_commit off, shared_buffers 32 MB), "
+         "psycopg 3."),
+        (f"- Ingest: {conf.ingest_twins} distinct twins (tests/warehouse/twins.py) of {ing.get('products', '?')} "
+         f"products and {ing.get('relations', '?')} relations (`relations_k={conf.ingest_relations_k}`), "
+         f"{ing.get('body_mb', math.nan):.2f} MB of JSON each, one hour apart, positions jittered ~1 cm (after "
+         "pairing, so relation pairs stay) and 5 products moved 2 m each time; posted in turn to one yard (the "
+         "first creates 1,000 products, the others merge into them). Storage alone, `validate_twin` alone and "
+         "`json.loads` alone: the same twins, in-process, on a second yard."),
+        reads_conditions(conf, hist, history, any_r.get("reads", {}).get("walk_pages", "?")),
+        (f"- Concurrency: {conf.conc_twins} distinct twins of {conf.conc_products} products (own ids, own area "
+         f"and seen area, half to a second yard), each sent twice: {2 * conf.conc_twins} POSTs in flight at once "
+         "from one httpx.AsyncClient (shuffled order). Checked through the API afterwards."),
         "",
         "## Results",
         "",
@@ -775,13 +934,18 @@ def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Co
         "|---|---|" + "---|" * len(kinds),
         row(f"ingest end to end (HTTP POST), median / max over {conf.ingest_twins}", f"≤ {INGEST_TARGET_S} s (SQLite)",
             lambda r: f"{fmt_s(med(r['ingest']['e2e']))} / {fmt_s(max(r['ingest']['e2e']))} "
-                      f"{verdict(max(r['ingest']['e2e']) <= INGEST_TARGET_S)}"),
+                      + (verdict(max(r['ingest']['e2e']) <= INGEST_TARGET_S) if r["kind"] == "sqlite"
+                         else "(no target)")),
         row("ingest end to end, first twin (all appear) / later (merge) median", "",
             lambda r: f"{fmt_s(r['ingest']['e2e'][0])} / {fmt_s(med(r['ingest']['e2e'][1:]))}"),
         row("… inside the server: json.loads / validate_twin / store_twin, median", "",
             lambda r: " / ".join(fmt_s(med(r["ingest"]["server"][k])) for k in ("loads", "validate", "store"))),
         row("… the rest (upload, HTTP, framework, threadpool hops), median", "",
             lambda r: fmt_s(med(r["ingest"]["rest"]))),
+        row("… of which cyclic GC pauses (all generations / full collections), mean per upload", "",
+            lambda r: f"{1000 * statistics.mean(r['ingest']['gc_all']):.0f} ms / "
+                      f"{1000 * statistics.mean(r['ingest']['gc_full']):.0f} ms "
+                      f"({sum(1 for v in r['ingest']['gc_full'] if v)} of {len(r['ingest']['gc_full'])} uploads had a full one)"),
         row("store_twin alone (in-process), median / max", "",
             lambda r: f"{fmt_s(med(r['ingest']['store']))} / {fmt_s(max(r['ingest']['store']))}"),
         row("validate_twin alone, median", "", lambda r: fmt_s(med(r["ingest"]["validate"]))),
@@ -793,16 +957,17 @@ def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Co
         row("products page (limit 50), p50 / p95 / max", f"p95 ≤ {READ_TARGET_MS:.0f} ms",
             lambda r: f"{fmt_ms(r['reads']['pages']['p50'])} / {fmt_ms(r['reads']['pages']['p95'])} / "
                       f"{fmt_ms(r['reads']['pages']['max'])} {verdict(r['reads']['pages']['p95'] <= READ_TARGET_MS)}"),
-        *[row(f"… {kind}, p50 / p95 (n)", "",
-              (lambda kind: lambda r: f"{fmt_ms(r['reads']['by_kind'][kind]['p50'])} / "
-                                      f"{fmt_ms(r['reads']['by_kind'][kind]['p95'])} "
-                                      f"({r['reads']['by_kind'][kind]['n']})")(kind))
+        *[row(f"… {kind}, p50 / p95 (n)", "", kind_cell(kind))
           for kind in ("page", "status=ok", "status=moved,verify", "min_trust", "q")],
         row("cursor walk over every page, p50 / p95", "", lambda r: f"{fmt_ms(r['reads']['walk']['p50'])} / "
                                                                    f"{fmt_ms(r['reads']['walk']['p95'])}"),
         row("product with history, p50 / p95 / max", f"p95 ≤ {READ_TARGET_MS:.0f} ms",
             lambda r: f"{fmt_ms(r['reads']['detail']['p50'])} / {fmt_ms(r['reads']['detail']['p95'])} / "
                       f"{fmt_ms(r['reads']['detail']['max'])} {verdict(r['reads']['detail']['p95'] <= READ_TARGET_MS)}"),
+        row(f"product with history, yard relations raised to ~{conf.dense_relations_per_product}/product "
+            f"(the daemon's density), p50 / p95 ({conf.dense_requests} requests)", f"p95 ≤ {READ_TARGET_MS:.0f} ms",
+            lambda r: f"{fmt_ms(r['dense']['detail']['p50'])} / {fmt_ms(r['dense']['detail']['p95'])} "
+                      f"({r['dense']['yard_relations']} relations) {verdict(r['dense']['detail']['p95'] <= READ_TARGET_MS)}"),
         row("read errors (non-200, wrong history length)", "0",
             lambda r: f"{sum(r['reads']['bad_statuses'].values())}, {r['reads']['history_wrong']}"),
         row(f"concurrent uploads: wall time for {2 * conf.conc_twins}", "",
@@ -827,6 +992,7 @@ def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Co
                          lambda r: f"{fmt_s(med(r['real_twin']['e2e']))} / {fmt_s(med(r['real_twin']['store']))} / "
                                    f"{fmt_s(med(r['real_twin']['validate']))}"))
     lines.append(row("time for this database", "", lambda r: f"{r['wall_s']:.0f} s"))
+    lines += ["", "Targets:", ""] + [f"- {t}" for t in target_summary(results, kinds)]
     for k, why in skipped.items():
         lines += ["", f"{ {'sqlite': 'SQLite', 'postgresql': 'PostgreSQL'}[k]}: skipped — {why}"]
     lines += ["", "## The twin from the real scanner daemon", ""]
@@ -845,8 +1011,8 @@ def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Co
         lines += ["", "## Problems seen", ""] + [f"- {k}: {p}" for k, p in problems[:40]]
     profs = [(k, results[k]["ingest"].get("profile")) for k in kinds if results[k]["ingest"].get("profile")]
     if profs:
-        lines += ["", "## Where ingest time goes (cProfile, one 1,000-product twin, parse + validate + store_twin, "
-                  "by own time)", ""]
+        lines += ["", ("## Where ingest time goes (cProfile, one 1,000-product twin, parse + validate + "
+                       "store_twin, by own time)"), ""]
         for k, p in profs:
             lines += [f"{k}:", "", "```", p, "```", ""]
     rprofs = [(k, results[k].get("read_profile")) for k in kinds if results[k].get("read_profile")]

@@ -51,7 +51,7 @@ def validate_twin(twin: Any, name: str = "twin") -> None:
     instead of ~1 s, which matters to a warehouse receiving twins from several drones.
     """
     try:
-        _compiled_schema()(twin)
+        compiled_twin_schema()(twin)
     except fastjsonschema.JsonSchemaValueException as exc:
         parts = [str(p) for p in (exc.path or [])][1:]  # the first element is the root, "data"
         where = "/".join(parts) or "(root)"
@@ -61,7 +61,7 @@ def validate_twin(twin: Any, name: str = "twin") -> None:
 
 
 @functools.cache
-def _compiled_schema() -> Callable[[Any], Any]:
+def compiled_twin_schema() -> Callable[[Any], Any]:
     schema = json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
     schema["$schema"] = "http://json-schema.org/draft-07/schema#"
     return fastjsonschema.compile(schema)

@@ -90,8 +90,10 @@ def _time(seen: Mapping[str, Any] | None, fallback_s: float) -> float:
     return float(t) if isinstance(t, (int, float)) and math.isfinite(t) and t >= UNIX_MIN_S else fallback_s
 
 
-def digest_twin(twin: Mapping[str, Any], frame: LocalFrame, received_at: float) -> FlightDigest:
-    """The flight `twin` describes, in the yard's `frame`. BadTwinBody for an unusable area."""
+def digest_twin(twin: Mapping[str, Any], frame: LocalFrame, received_at: float,
+                sha256: str | None = None) -> FlightDigest:
+    """The flight `twin` describes, in the yard's `frame`. BadTwinBody for an unusable area.
+    `sha256` is `twin_sha256(twin)` when the caller has it already (it costs ~40 ms per MB)."""
     generated_s = parse_iso_s(twin.get("generated_at"))
     fallback_s = generated_s if generated_s is not None and generated_s <= received_at + 86400 else received_at
     products = list(twin["products"])
@@ -120,7 +122,7 @@ def digest_twin(twin: Mapping[str, Any], frame: LocalFrame, received_at: float) 
     area, area_local, area_m2 = _seen_area(twin.get("seen_area"), frame)
     src = twin.get("source") or {}
     return FlightDigest(
-        sha256=twin_sha256(twin), generated_at=twin.get("generated_at"),
+        sha256=sha256 or twin_sha256(twin), generated_at=twin.get("generated_at"),
         started_at=min(times) if times else fallback_s, ended_at=max(times) if times else fallback_s,
         frames_processed=int(src.get("frames_processed") or 0), sightings=tuple(rows),
         relations=relations, conflicts=conflicts, seen_area=area, seen_area_local=area_local,

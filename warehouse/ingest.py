@@ -38,8 +38,12 @@ class Stored:
     created: bool
 
 
-def store_twin(db: Database, yard_id: str, twin: Mapping[str, Any], drone: str, now_s: float) -> Stored:
-    """Store `twin` (schema-checked already) as a flight of `yard_id` uploaded by `drone`."""
+def store_twin(db: Database, yard_id: str, twin: Mapping[str, Any], drone: str, now_s: float,
+               body: bytes | None = None) -> Stored:
+    """Store `twin` (schema-checked already) as a flight of `yard_id` uploaded by `drone`.
+
+    `body` is the JSON as received, kept as the flight's record of the upload (without it the
+    twin is serialised again)."""
     sha = twin_sha256(twin)
     with db.write() as conn:
         yard = lock_yard(conn, yard_id)
@@ -48,8 +52,10 @@ def store_twin(db: Database, yard_id: str, twin: Mapping[str, Any], drone: str, 
         if existing is not None:
             return Stored(int(existing), False)
         frame = LocalFrame(yard.origin_lat, yard.origin_lon)
-        digest = digest_twin(twin, frame, now_s)
-        flight_id = _insert_flight(conn, yard_id, digest, drone, now_s, twin)
+        digest = digest_twin(twin, frame, now_s, sha256=sha)
+        if body is None:
+            body = json.dumps(twin, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+        flight_id = _insert_flight(conn, yard_id, digest, drone, now_s, body)
         counts = _apply(conn, yard_id, flight_id, digest, frame, now_s)
         conn.execute(flights.update().where(flights.c.id == flight_id).values(**counts))
         add_events(conn, [event_row(yard_id, "flight_stored", now_s, flight_id=flight_id, data={
@@ -59,15 +65,13 @@ def store_twin(db: Database, yard_id: str, twin: Mapping[str, Any], drone: str, 
     return Stored(flight_id, True)
 
 
-def _insert_flight(conn: Connection, yard_id: str, d: FlightDigest, drone: str, now_s: float,
-                   twin: Mapping[str, Any]) -> int:
+def _insert_flight(conn: Connection, yard_id: str, d: FlightDigest, drone: str, now_s: float, body: bytes) -> int:
     flight_id = conn.execute(flights.insert().values(
         yard_id=yard_id, twin_sha256=d.sha256, drone=drone, received_at=now_s, generated_at=d.generated_at,
         started_at=d.started_at, ended_at=d.ended_at, products=len(d.sightings), relations=len(d.relations),
         frames_processed=d.frames_processed,
         seen_area=json.dumps(d.seen_area) if d.seen_area is not None else None,
         seen_area_m2=d.seen_area_m2).returning(flights.c.id)).scalar_one()
-    body = json.dumps(twin, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
     conn.execute(twins.insert().values(flight_id=flight_id, body_zlib=zlib.compress(body, 1)))
     if d.sightings:
         conn.execute(sightings.insert(), [{

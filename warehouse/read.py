@@ -228,11 +228,16 @@ def get_product(conn: Connection, yard_id: str, product_id: str) -> dict[str, An
 
 
 def product_relations(conn: Connection, yard_id: str, product_id: str) -> list[dict[str, Any]]:
-    """The yard's current relations from and to the product, as seen from it."""
-    rows = conn.execute(sa.select(relations).where(
-        relations.c.yard_id == yard_id,
-        sa.or_(relations.c.from_id == product_id, relations.c.to_id == product_id))
-        .order_by(relations.c.from_id, relations.c.to_id, relations.c.frame))
+    """The yard's current relations from and to the product.
+
+    Two queries, one per index: SQLite without statistics answers ``from_id = ? OR to_id = ?``
+    by scanning the whole yard's relations (27 ms at 160,000 of them; 0.7 ms this way)."""
+    rows = [*conn.execute(sa.select(relations).where(relations.c.yard_id == yard_id,
+                                                     relations.c.from_id == product_id)),
+            *conn.execute(sa.select(relations).where(relations.c.yard_id == yard_id,
+                                                     relations.c.to_id == product_id,
+                                                     relations.c.from_id != product_id))]
+    rows.sort(key=lambda r: (r.from_id, r.to_id, r.frame))
     return [relation_item(r) for r in rows]
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -116,32 +115,3 @@ def client(wh: Warehouse) -> Iterator[object]:
     app = create_app(Settings(db_url=wh.url, max_upload_bytes=8 * 2**20), db=wh.db)
     with TestClient(app, base_url="http://127.0.0.1") as c:
         yield c
-
-
-@dataclass
-class LiveServer:
-    url: str
-    server: object
-    thread: threading.Thread
-
-
-def serve_in_thread(app: object) -> Iterator[LiveServer]:
-    """uvicorn on 127.0.0.1 (a free port) in a background thread, stopped at the end."""
-    import uvicorn
-
-    from tests.conftest import free_tcp_port
-
-    port = free_tcp_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        if time.monotonic() > deadline or not thread.is_alive():
-            raise RuntimeError("uvicorn did not start within 20 s")
-        time.sleep(0.02)
-    try:
-        yield LiveServer(f"http://127.0.0.1:{port}", server, thread)
-    finally:
-        server.should_exit = True
-        thread.join(timeout=15)

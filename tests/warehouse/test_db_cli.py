@@ -14,7 +14,7 @@ import httpx
 import pytest
 import sqlalchemy as sa
 
-from tests.warehouse.conftest import serve_in_thread
+from tests.warehouse.pages_fixtures import running_server
 from tests.warehouse.twins import Flight, grid_positions, make_twin, yard_geojson
 
 REPO = Path(__file__).resolve().parents[2]
@@ -144,13 +144,13 @@ def test_two_uploads_at_once_both_land(wh) -> None:
     app = create_app(Settings(db_url=wh.url), db=wh.db)
     a = make_twin(Flight(grid_positions(300, prefix="A"), t_s=1_765_000_000.0))
     b = make_twin(Flight(grid_positions(300, prefix="B", y0=0.0), t_s=1_765_000_100.0, seen_area_m=(-60, 0, 60, 40)))
-    for server in serve_in_thread(app):
+    with running_server(app) as base_url:
         results: dict[str, int] = {}
         barrier = threading.Barrier(2)
 
         def post(name: str, twin: dict) -> None:
             barrier.wait()
-            r = httpx.post(f"{server.url}/api/v1/yards/{wh.yard_id}/twins", content=json.dumps(twin),
+            r = httpx.post(f"{base_url}/api/v1/yards/{wh.yard_id}/twins", content=json.dumps(twin),
                            headers={**wh.auth("drone"), "Content-Type": "application/json"}, timeout=60)
             results[name] = r.status_code
 
@@ -160,9 +160,9 @@ def test_two_uploads_at_once_both_land(wh) -> None:
         for t in threads:
             t.join(timeout=90)
         assert results == {"a": 201, "b": 201}
-        items = httpx.get(f"{server.url}/api/v1/yards/{wh.yard_id}/products", params={"limit": 1000},
+        items = httpx.get(f"{base_url}/api/v1/yards/{wh.yard_id}/products", params={"limit": 1000},
                           headers=wh.auth(), timeout=30).json()["items"]
         assert len(items) == 600 and {p["status"] for p in items} == {"new"}
-        flights = httpx.get(f"{server.url}/api/v1/yards/{wh.yard_id}/flights", headers=wh.auth(),
+        flights = httpx.get(f"{base_url}/api/v1/yards/{wh.yard_id}/flights", headers=wh.auth(),
                             timeout=30).json()["items"]
         assert sorted(f["products"] for f in flights) == [300, 300]

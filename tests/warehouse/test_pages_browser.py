@@ -21,7 +21,15 @@ import pytest
 
 from tests.warehouse.browser import launch, reason_chromium_missing
 from tests.warehouse.pages_fixtures import (
-    DAY_S, T0_S, Seeded, add_yard_with, clone_seeded, make_app, running_server, seed_warehouse, two_flights,
+    DAY_S,
+    T0_S,
+    Seeded,
+    add_yard_with,
+    clone_seeded,
+    make_app,
+    running_server,
+    seed_warehouse,
+    two_flights,
 )
 from tests.warehouse.twins import Flight, grid_positions, make_twin
 
@@ -62,9 +70,9 @@ def browser() -> Iterator[Any]:
 
 
 @pytest.fixture
-def pages_db_url(tmp_path: Path) -> str:
-    """The database the server runs on: an SQLite file (a PostgreSQL URL works the same)."""
-    return f"sqlite:///{tmp_path}/pages.db"
+def pages_db_url(db_url: str) -> str:
+    """The database the pages run on: every test runs on SQLite and on PostgreSQL (conftest)."""
+    return db_url
 
 
 @pytest.fixture(scope="module")
@@ -300,8 +308,13 @@ def test_a_full_verification_round_with_a_token(tab: Tab, site: Site) -> None:
     sign_in_token(tab, site, "/yards/y1/verify")
     queue = page.eval_on_selector_all("li.qi", "ls => ls.map(l => l.dataset.productId)")
     assert sorted(queue) == ["N00001", "P00003", "P00005", "P00010", "P00011"]
-    # Nearest first from the dock (south-west corner): the dock's map pin is drawn.
+    # Nearest first from the dock (south-west corner); a click on the map sorts from there instead.
     assert page.locator("svg.pick .pk").count() == 1
+    pick = page.locator("svg.pick").bounding_box()
+    page.mouse.click(pick["x"] + pick["width"] * 0.9, pick["y"] + pick["height"] * 0.5)
+    page.wait_for_url(re.compile(r"/yards/y1/verify\?x_m=[\d.]+&y_m=-?[\d.]+$"))
+    assert page.eval_on_selector_all("li.qi", "ls => ls.map(l => l.dataset.productId)")[0] == "N00001"
+    page.goto("/yards/y1/verify")
 
     page.click('li.qi[data-product-id="P00003"] button[value=confirm]')
     page.wait_for_url(re.compile(r"/yards/y1/verify\?msg=confirmed$"))

@@ -4,14 +4,20 @@ escaping in the raw HTML, the cookies' flags and the verification forms' round t
 from __future__ import annotations
 
 import re
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import parse_qs, quote, urlsplit
 
 import pytest
 
-from tests.warehouse.pages_fixtures import Seeded, add_yard_with, clone_seeded, make_app, seed_warehouse, two_flights
+from tests.warehouse.pages_fixtures import (
+    Seeded,
+    add_yard_with,
+    clone_seeded,
+    make_app,
+    seed_warehouse,
+    two_flights,
+)
 from tests.warehouse.twins import Flight
 
 HOSTILE_YARD_ID = "y-'\"<b>&"
@@ -22,9 +28,9 @@ HOSTILE_NOTE = '</textarea>"><script>alert(2)</script><img src=x onerror=alert(3
 
 
 @pytest.fixture
-def pages_db_url(tmp_path: Path) -> str:
-    """The database the pages run on: an SQLite file (a PostgreSQL URL works the same)."""
-    return f"sqlite:///{tmp_path}/pages.db"
+def pages_db_url(db_url: str) -> str:
+    """The database the pages run on: every test runs on SQLite and on PostgreSQL (conftest)."""
+    return db_url
 
 
 def seed_site(db_url: str, work_dir: Path) -> Seeded:
@@ -53,7 +59,7 @@ def site(pages_db_url: str, site_template: Seeded, tmp_path: Path) -> Iterator[S
         seeded.db.close()
 
 
-def new_client(seeded: Seeded, base_url: str = "http://127.0.0.1"):  # noqa: ANN201
+def new_client(seeded: Seeded, base_url: str = "http://127.0.0.1"):
     from fastapi.testclient import TestClient
 
     return TestClient(make_app(seeded), base_url=base_url, follow_redirects=False)
@@ -65,7 +71,7 @@ def anon(site: Seeded) -> Iterator[object]:
         yield c
 
 
-def login_csrf(client) -> str:  # noqa: ANN001
+def login_csrf(client) -> str:
     r = client.get("/login")
     assert r.status_code == 200
     m = re.search(r'name="csrf" value="([^"]+)"', r.text)
@@ -73,7 +79,7 @@ def login_csrf(client) -> str:  # noqa: ANN001
     return m.group(1)
 
 
-def sign_in(client, seeded: Seeded) -> None:  # noqa: ANN001
+def sign_in(client, seeded: Seeded) -> None:
     r = client.post("/login", data={"csrf": login_csrf(client), "token": seeded.token, "next": "/"})
     assert r.status_code == 303 and r.headers["location"] == "/", r.text
 
@@ -102,7 +108,7 @@ def product_path(yard_id: str, pid: str) -> str:
     return f"/yards/{quote(yard_id, safe='')}/products/{quote(pid, safe='')}"
 
 
-def api_product(client, seeded: Seeded, yard_id: str, pid: str) -> dict:  # noqa: ANN001
+def api_product(client, seeded: Seeded, yard_id: str, pid: str) -> dict:
     r = client.get(f"/api/v1/yards/{quote(yard_id, safe='')}/products/{quote(pid, safe='')}",
                    headers={"Authorization": f"Bearer {seeded.token}"})
     assert r.status_code == 200, r.text
@@ -268,7 +274,7 @@ def test_correcting_the_position_needs_lat_lon_and_moves_the_product(op, site) -
 
 def test_queue_forms_come_back_to_the_queue_at_the_same_point(op, site) -> None:
     page = op.get("/yards/y1/verify?x_m=12.5&y_m=-3").text
-    m = re.search(r'<li class="card qi" data-product-id="([^"]+)">(.*?)</form>', page, re.S)
+    m = re.search(r'<li class="card qi" data-product-id="([^"]+)">(.*?)</form>', page, re.DOTALL)
     assert m
     pid, item = m.group(1), m.group(2)
     assert 'name="bx" value="12.5"' in item and 'name="by" value="-3.0"' in item
@@ -300,11 +306,11 @@ def test_unknown_message_codes_show_nothing(op) -> None:
 # ---------------------------------------------------------------- escaping and the CSP
 
 INLINE = [
-    (re.compile(r"<script(?![^>]*\bsrc=)[^>]*>", re.I), "an inline <script>"),
-    (re.compile(r"<[a-zA-Z][^>]*\sstyle\s*=", re.I), "a style= attribute"),
-    (re.compile(r"<[a-zA-Z][^>]*\son[a-z]+\s*=", re.I), "an on*= handler"),
-    (re.compile(r"<style", re.I), "a <style> element"),
-    (re.compile(r"javascript:", re.I), "a javascript: URL"),
+    (re.compile(r"<script(?![^>]*\bsrc=)[^>]*>", re.IGNORECASE), "an inline <script>"),
+    (re.compile(r"<[a-zA-Z][^>]*\sstyle\s*=", re.IGNORECASE), "a style= attribute"),
+    (re.compile(r"<[a-zA-Z][^>]*\son[a-z]+\s*=", re.IGNORECASE), "an on*= handler"),
+    (re.compile(r"<style", re.IGNORECASE), "a <style> element"),
+    (re.compile(r"javascript:", re.IGNORECASE), "a javascript: URL"),
 ]
 
 
@@ -339,7 +345,7 @@ def test_hostile_names_ids_and_notes_are_escaped_everywhere(op, site) -> None:
     yard = op.get(f"/yards/{y}").text
     encoded = quote(HOSTILE_ID, safe="")
     assert f'href="/yards/{y}/products/{encoded}"' in yard
-    assert f'data-product-id="&#34;&gt;&lt;script&gt;alert(1)&lt;/script&gt;"' in yard
+    assert 'data-product-id="&#34;&gt;&lt;script&gt;alert(1)&lt;/script&gt;"' in yard
     odd = op.get(product_path(HOSTILE_YARD_ID, ODD_ID)).text
     assert "<code class=\"qr\">P 1?x=1#frag/../b&#39;c</code>" in odd
 
@@ -381,7 +387,7 @@ def test_error_pages_are_html_and_escaped(op) -> None:
 
 def test_yard_page_has_one_marker_and_one_row_per_product(op, site) -> None:
     html = op.get("/yards/y1").text
-    markers = re.findall(r'<a href="[^"]+" tabindex="-1" data-product-id="([^"]+)">', html)
+    markers = re.findall(r'<use href="#k-\w+" class="t\d" x="[-\d.]+" y="[-\d.]+" data-product-id="([^"]+)"/>', html)
     rows = re.findall(r'<tr data-product-id="([^"]+)"', html)
     items = op.get("/api/v1/yards/y1/products?limit=1000", headers={"Authorization": f"Bearer {site.token}"}).json()
     ids = sorted(p["id"] for p in items["items"])
@@ -389,7 +395,7 @@ def test_yard_page_has_one_marker_and_one_row_per_product(op, site) -> None:
     m = re.search(r'data-last-event="(\d+)"', html)
     assert m and int(m.group(1)) > 0
     frag = op.get("/yards/y1/fragment").text
-    assert sorted(re.findall(r'tabindex="-1" data-product-id="([^"]+)"', frag)) == ids
+    assert sorted(re.findall(r'<use href="#k-\w+" class="t\d" x="[-\d.]+" y="[-\d.]+" data-product-id="([^"]+)"/>', frag)) == ids
     assert f'data-last-event="{m.group(1)}"' in frag
 
 
@@ -418,12 +424,9 @@ def test_the_yard_page_of_1000_products_stays_small(pages_db_url, tmp_path) -> N
     try:
         with new_client(seeded) as c:
             sign_in(c, seeded)
-            t0 = time.perf_counter()
             r = c.get("/yards/y1", headers={"Accept-Encoding": "identity"})
-            took = time.perf_counter() - t0
         assert r.status_code == 200
         assert len(r.content) < 700_000, len(r.content)
-        assert r.text.count('tabindex="-1" data-product-id=') == 1000
-        assert took < 3.0, took
+        assert r.text.count('<tr data-product-id=') == 1000 and r.text.count(' data-product-id=') == 2000
     finally:
         seeded.db.close()

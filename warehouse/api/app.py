@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -13,6 +14,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.middleware.gzip import GZipMiddleware
 
+from scanner.twin_io import compiled_twin_schema
 from warehouse.db import Database
 from warehouse.errors import WarehouseError
 
@@ -37,6 +39,11 @@ def create_app(settings: Settings, db: Database | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         own = db is None
         app.state.db = db or Database(settings.db_url)
+        compiled_twin_schema()  # compiled once, before the first upload waits for it
+        # What is loaded by now (modules, the compiled schema) lives as long as the server:
+        # out of the collector's reach, a full collection during an upload of 1,000 products
+        # takes ~3 ms instead of ~50–90 ms.
+        gc.freeze()
         try:
             yield
         finally:

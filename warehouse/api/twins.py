@@ -31,6 +31,13 @@ async def upload_twin(yard_id: str, request: Request, db: DB, who: Drone) -> JSO
     if ctype != "application/json" and not ctype.endswith("+json"):
         raise UnsupportedMediaType("send the twin as Content-Type: application/json")
     body = await read_limited(request, request.app.state.settings.max_upload_bytes)
+    twin = await run_in_threadpool(parse_twin, body)  # off the event loop: ~0.2 s for 1,000 products
+    stored = await run_in_threadpool(store_twin, db, yard_id, twin, who.name, now_s(), body)
+    return JSONResponse({"flight_id": stored.flight_id}, status_code=201 if stored.created else 200)
+
+
+def parse_twin(body: bytes) -> dict:
+    """The uploaded twin, parsed and checked against its schema (BadInput, BadTwinBody)."""
     try:
         twin = json.loads(body)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -38,11 +45,10 @@ async def upload_twin(yard_id: str, request: Request, db: DB, who: Drone) -> JSO
     except RecursionError:
         raise BadInput("the body is not JSON: nested too deeply") from None
     try:
-        await run_in_threadpool(validate_twin, twin, "the upload")
+        validate_twin(twin, "the upload")
     except BadTwin as exc:
         raise BadTwinBody(str(exc), path=exc.pointer) from None
-    stored = await run_in_threadpool(store_twin, db, yard_id, twin, who.name, now_s())
-    return JSONResponse({"flight_id": stored.flight_id}, status_code=201 if stored.created else 200)
+    return twin
 
 
 async def read_limited(request: Request, limit_bytes: int) -> bytes:

@@ -31,20 +31,23 @@ Security:
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 import http
 import math
+import re
 import secrets
 import time
 from collections.abc import Callable, Coroutine, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple
 from urllib.parse import quote, urlencode
 
 import jinja2
 import numpy as np
+import sqlalchemy as sa
 from fastapi import APIRouter, Depends, FastAPI, Form, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
@@ -52,13 +55,25 @@ from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 
 from planner.frame import LocalFrame
-from warehouse import read
+from warehouse import read, tables
 from warehouse.api.deps import DB, SESSION_COOKIE
 from warehouse.auth import (
-    SESSION_LIFETIME_S, Principal, close_session, csrf_ok, open_session, password_principal, session_principal,
+    SESSION_LIFETIME_S,
+    Principal,
+    close_session,
+    csrf_ok,
+    open_session,
+    password_principal,
+    session_principal,
     token_principal,
 )
-from warehouse.errors import BadInput, PreconditionFailed, PreconditionRequired, Unauthorized, WarehouseError
+from warehouse.errors import (
+    BadInput,
+    PreconditionFailed,
+    PreconditionRequired,
+    Unauthorized,
+    WarehouseError,
+)
 from warehouse.rules import ACTIONS
 from warehouse.verify import MAX_NOTE_CHARS, apply_verification
 
@@ -105,9 +120,13 @@ DIRECTION_ARROWS = {"UP": "↑", "UP-RIGHT": "↗", "RIGHT": "→", "DOWN-RIGHT"
 
 # ---------------------------------------------------------------- small helpers
 
+_UNRESERVED = re.compile(r"[A-Za-z0-9_.~-]*\Z")
+
+
 def q(text: Any) -> str:
     """One URL path segment or query value: everything but unreserved characters percent-encoded."""
-    return quote(str(text), safe="")
+    s = str(text)
+    return s if _UNRESERVED.match(s) else quote(s, safe="")
 
 
 def yard_url(yard_id: str) -> str:
@@ -198,7 +217,7 @@ def parse_float(text: str | None) -> float | None:
 
 # ---------------------------------------------------------------- templates
 
-@lru_cache(maxsize=None)
+@cache
 def _static_version(name: str, mtime_ns: int) -> str:
     return hashlib.sha256((STATIC / name).read_bytes()).hexdigest()[:10]
 
@@ -442,7 +461,7 @@ def marker_radius(points: Sequence[tuple[float, float]], extent: float) -> float
     if len(points) < 2:
         return hi
     pts = np.asarray(points, dtype=float)
-    sample = pts[:: max(1, len(pts) // 400)]
+    sample = pts[:: max(1, len(pts) // 120)]
     d2 = ((sample[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
     d2[d2 == 0] = np.inf
     nn = np.sqrt(d2.min(axis=1))
@@ -486,58 +505,99 @@ def length_label(m: float) -> str:
 
 # ---------------------------------------------------------------- the yard page's layers
 
-def markers(yard_id: str, products: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    out = []
-    for p in products:
-        if p["x_m"] is None or p["y_m"] is None:
-            continue
-        out.append({"id": p["id"], "url": product_url(yard_id, p["id"]), "k": STATUS_SYMBOL.get(p["status"], "o"),
-                    "b": trust_bucket(p["trust"]), "x": f2(p["x_m"]), "y": f2(-p["y_m"]), "v": p["verify"]})
-    return out
+class Marker(NamedTuple):
+    """One product on the yard map (attributes, not dict keys: Jinja2 renders 1,000 of them fast)."""
+
+    id: str
+    k: str  # the status symbol
+    b: int  # the trust bucket
+    x: str
+    y: str  # SVG y = −north
+    v: bool  # needs verification
 
 
-def rows(yard_id: str, products: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+class Row(NamedTuple):
+    """One product in the yard page's table."""
+
+    id: str
+    url: str
+    s: str
+    v: bool
+    t: str  # trust with 2 decimals (filters, sorting)
+    tt: str  # trust as shown
+    b: int
+    pos: str
+    when: str
+
+
+def markers(yard_id: str, products: Iterable[Mapping[str, Any]]) -> list[Marker]:
+    return [Marker(p["id"], STATUS_SYMBOL.get(p["status"], "o"), trust_bucket(p["trust"]),
+                   f2(p["x_m"]), f2(-p["y_m"]), bool(p["verify"]))
+            for p in products if p["x_m"] is not None and p["y_m"] is not None]
+
+
+def when_s(t_s: float | None) -> str:
+    """Seconds since the epoch → '2025-12-07 09:33' (UTC)."""
+    if t_s is None:
+        return "—"
+    return dt.datetime.fromtimestamp(t_s, dt.UTC).strftime("%Y-%m-%d %H:%M")
+
+
+def rows(yard_id: str, products: Iterable[Mapping[str, Any]]) -> list[Row]:
+    prefix = f"/yards/{q(yard_id)}/products/"
     out = []
     for p in products:
         placed = p["x_m"] is not None and p["y_m"] is not None
-        last = p["last_seen"]
-        out.append({
-            "id": p["id"], "url": product_url(yard_id, p["id"]), "s": p["status"], "v": 1 if p["verify"] else 0,
-            "t": f"{p['trust']:.2f}", "tt": f"{p['trust']:.1f}", "b": trust_bucket(p["trust"]),
-            "x": f"{p['x_m']:.2f}" if placed else "", "y": f"{p['y_m']:.2f}" if placed else "",
-            "pos": f"{p['x_m']:.1f}, {p['y_m']:.1f}" if placed else "—",
-            "at": last["at"] or "", "when": when(last["at"]), "flight": last["flight_id"]})
+        out.append(Row(p["id"], prefix + q(p["id"]), p["status"], bool(p["verify"]), f"{p['trust']:.2f}",
+                       f"{p['trust']:.1f}", trust_bucket(p["trust"]),
+                       f"{p['x_m']:.1f}, {p['y_m']:.1f}" if placed else "—", when_s(p["last_seen_at"])))
     return out
 
 
-def relation_paths(products: Iterable[Mapping[str, Any]], relations: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def relation_paths(products: Iterable[Mapping[str, Any]], relations: Iterable[tuple[str, str, float]]) -> list[dict[str, Any]]:
     """The trust graph as one <path> per trust bucket: each related pair once, at the lower
     trust of its two directions."""
-    pos = {p["id"]: (p["x_m"], p["y_m"]) for p in products if p["x_m"] is not None and p["y_m"] is not None}
+    pos = {p["id"]: f"{f2(p['x_m'])} {f2(-p['y_m'])}" for p in products
+           if p["x_m"] is not None and p["y_m"] is not None}
     pairs: dict[tuple[str, str], float] = {}
-    for r in relations:
-        a, b = r["from"], r["to"]
+    for a, b, t in relations:
         if a == b or a not in pos or b not in pos:
             continue
         key = (a, b) if a < b else (b, a)
-        t = float(r["trust"])
+        t = float(t)
         pairs[key] = min(pairs.get(key, t), t)
     buckets: list[list[str]] = [[] for _ in TRUST_BUCKETS]
     for (a, b), t in pairs.items():
-        (ax, ay), (bx, by) = pos[a], pos[b]
-        buckets[trust_bucket(t)].append(f"M{f2(ax)} {f2(-ay)}L{f2(bx)} {f2(-by)}")
+        buckets[trust_bucket(t)].append(f"M{pos[a]}L{pos[b]}")
     return [{"b": i, "d": "".join(segs), "n": len(segs)} for i, segs in enumerate(buckets) if segs]
+
+
+def map_products(conn: Any, yard_id: str) -> list[dict[str, Any]]:
+    """The few columns the yard map and table show, for every product of the yard (a lean
+    read: `read.all_products` builds far more per product than a 1,000-row page needs)."""
+    c = tables.products.c
+    return [{"id": r.product_id, "status": r.status, "verify": bool(r.verify), "trust": float(r.trust),
+             "x_m": r.x_m, "y_m": r.y_m, "last_seen_at": r.last_seen_at}
+            for r in conn.execute(sa.select(c.product_id, c.status, c.verify, c.trust, c.x_m, c.y_m, c.last_seen_at)
+                                  .where(c.yard_id == yard_id).order_by(c.product_id))]
+
+
+def map_relations(conn: Any, yard_id: str) -> list[tuple[str, str, float]]:
+    c = tables.relations.c
+    return [(r.from_id, r.to_id, r.trust)
+            for r in conn.execute(sa.select(c.from_id, c.to_id, c.trust).where(c.yard_id == yard_id))]
 
 
 def yard_layers(conn: Any, yard_id: str) -> dict[str, Any]:
     """Everything the live update swaps: markers, relations, rows, counts, and the event id they reflect."""
     last_event = read.last_event_id(conn, yard_id)  # first: a later upload then triggers one more refresh
     yard = read.get_yard(conn, yard_id)
-    products = read.all_products(conn, yard_id)
-    relations = read.yard_relations(conn, yard_id)
+    products = map_products(conn, yard_id)
+    relations = map_relations(conn, yard_id)
     return {"yard": yard, "products": products, "markers": markers(yard_id, products),
             "rows": rows(yard_id, products), "relations": relation_paths(products, relations),
-            "n_relations": len(relations), "last_event": last_event, "counts": yard["counts"]}
+            "n_relations": len(relations), "last_event": last_event, "counts": yard["counts"],
+            "product_base": f"/yards/{q(yard_id)}/products/"}
 
 
 # ---------------------------------------------------------------- pages
@@ -638,8 +698,7 @@ def queue_page(yard_id: str, who: User, db: DB, x_m: str | None = None, y_m: str
             quote_via=quote)
     return render("queue.html", who=who, flash=flash(msg), yard=yard, ymap=ymap, r=r, items=items,
                   map_items=map_items, px=px, py=py, picked=picked, bx=repr(px) if picked else "",
-                  by=repr(py) if picked else "", more_url=more_url, total=len(everything.items),
-                  first_rank=1 if not cursor else None)
+                  by=repr(py) if picked else "", more_url=more_url, total=len(everything.items))
 
 
 @router.get("/yards/{yard_id}/products/{product_id:path}", response_class=HTMLResponse)
@@ -766,7 +825,7 @@ def verify_post(yard_id: str, product_id: str, who: FormUser, db: DB,
 # ---------------------------------------------------------------- signing in and out
 
 @router.get("/login", response_class=HTMLResponse)
-def login_page(request: Request, db: DB, next: str | None = None, msg: str | None = None) -> HTMLResponse:  # noqa: A002
+def login_page(request: Request, db: DB, next: str | None = None, msg: str | None = None) -> HTMLResponse:
     token = request.cookies.get(LOGIN_CSRF_COOKIE) or ""
     if len(token) < 32:
         token = secrets.token_urlsafe(32)
@@ -784,7 +843,7 @@ def login_page(request: Request, db: DB, next: str | None = None, msg: str | Non
 @router.post("/login")
 def login_post(request: Request, db: DB, csrf: Annotated[str, Form()] = "", token: Annotated[str, Form()] = "",
                name: Annotated[str, Form()] = "", password: Annotated[str, Form()] = "",
-               next: Annotated[str, Form()] = "/") -> Response:  # noqa: A002
+               next: Annotated[str, Form()] = "/") -> Response:
     # Double-submit: the hidden field must equal the pre-session cookie GET /login set.
     if not csrf_ok(request.cookies.get(LOGIN_CSRF_COOKIE), csrf):
         return error_page(request, 403, CSRF_REFUSED)

@@ -253,8 +253,8 @@
     // Hover: a tooltip with id and trust on the map, and the row and the marker highlighted together.
     function marker(id) { var e = index.get(id); return e ? e.mk : null; }
     function highlight(id) {
-      var a = marker(id), u = a ? a.querySelector("use") : null;
-      if (!u || a.classList.contains("off")) { hlr.classList.add("hide"); return; }
+      var u = marker(id);
+      if (!u || u.classList.contains("off")) { hlr.classList.add("hide"); return; }
       hlr.setAttribute("x", u.getAttribute("x"));
       hlr.setAttribute("y", u.getAttribute("y"));
       hlr.classList.remove("hide");
@@ -286,6 +286,19 @@
       if (hoverRow) hoverRow.classList.add("hl");
     });
     svg.addEventListener("pointermove", function (e) { if (!tip.hidden) placeTip(e.clientX, e.clientY); });
+    // A click on a marker opens its product (ctrl/cmd or the middle button: in a new tab).
+    function productUrl(mk) { return $("#mk").dataset.base + encodeURIComponent(mk.dataset.productId); }
+    function markerOf(e) { return e.target.closest ? e.target.closest("#mk [data-product-id]") : null; }
+    svg.addEventListener("click", function (e) {
+      var mk = markerOf(e);
+      if (!mk || e.defaultPrevented) return;
+      if (e.ctrlKey || e.metaKey || e.shiftKey) window.open(productUrl(mk), "_blank", "noopener");
+      else window.location.assign(productUrl(mk));
+    });
+    svg.addEventListener("auxclick", function (e) {
+      var mk = markerOf(e);
+      if (mk && e.button === 1) { e.preventDefault(); window.open(productUrl(mk), "_blank", "noopener"); }
+    });
     svg.addEventListener("pointerout", function (e) {
       var a = e.target.closest ? e.target.closest("#mk [data-product-id]") : null;
       if (!a) return;
@@ -356,7 +369,9 @@
 
     reindex();
     relToggle();
-    applyFilters();
+    // The server rendered everything visible: filter only when the browser restored a filter
+    // (back/forward), so the first paint does not wait for 2,000 needless DOM writes.
+    if (q.value || st.value || (num(tmin.value) || 0) > 0 || (num(tmax.value) === null ? 5 : num(tmax.value)) < 5) applyFilters();
   }
 
   /* ------------------------------------------------------------ picking a point on a small map */
