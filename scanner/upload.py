@@ -94,13 +94,14 @@ def check_upload_url(url: str, token: str | None = None) -> str:
     bearer token never crosses a network in the clear."""
     if not re.match(r"^https?://[^/\s]+", url):
         raise UploadError(f"--upload needs an http:// or https:// URL, got {url!r}")
-    if token and urllib.parse.urlsplit(url).scheme == "http" and not _is_loopback(urllib.parse.urlsplit(url).hostname):
+    if token and urllib.parse.urlsplit(url).scheme == "http" and not is_loopback_host(urllib.parse.urlsplit(url).hostname):
         raise UploadError(f"refusing to send the upload token over plain HTTP to {redact_url(url)}: "
                           "use https://, or http:// to a loopback address (127.0.0.1, ::1, localhost)")
     return url
 
 
-def _is_loopback(host: str | None) -> bool:
+def is_loopback_host(host: str | None) -> bool:
+    """Whether `host` (a name or an address, as in a URL) is this machine's loopback."""
     if host is None:
         return False
     if host == "localhost":

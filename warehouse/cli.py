@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import getpass
-import ipaddress
 import logging
 import os
 import sys
@@ -140,18 +139,10 @@ def cmd_yard_add(args: argparse.Namespace) -> int:
     return 0
 
 
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from scanner.upload import is_loopback_host
     from warehouse.api.app import Settings, create_app
     from warehouse.db import Database
 
@@ -159,7 +150,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise BadInput("--port must lie in 1..65535")
     if (args.tls_cert is None) != (args.tls_key is None):
         raise BadInput("--tls-cert and --tls-key go together")
-    if not _is_loopback(args.host) and args.tls_cert is None:
+    if not is_loopback_host(args.host) and args.tls_cert is None:
         log.warning("serving plain HTTP on %s: tokens and sessions cross the network in the clear; "
                     "use --tls-cert/--tls-key or a TLS proxy", args.host)
     db = Database(args.db)  # refuses an unmigrated database with one line

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -99,7 +99,7 @@ def _apply(conn: Connection, yard_id: str, flight_id: int, d: FlightDigest, fram
     counts = {"moved": 0, "appeared": 0, "missing": 0, "relations_changed": 0}
     seen_ids = set()
     for row in d.sightings:
-        s = rules.Sighting(**{**row.sighting.__dict__, "flight_id": flight_id})
+        s = replace(row.sighting, flight_id=flight_id)
         seen_ids.add(s.product_id)
         old = before.get(s.product_id)
         out = rules.merge(old, s)
@@ -141,8 +141,6 @@ EVENT_OF_CHANGE = {"appeared": "product_appeared", "moved": "product_moved", "mi
 
 
 def _with_reason(state: rules.ProductState, reason: str, detail: str) -> rules.ProductState:
-    from dataclasses import replace
-
     if any(r == reason for r, _ in state.reasons):
         return state
     return replace(state, reasons=state.reasons + ((reason, detail),))

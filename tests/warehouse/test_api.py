@@ -334,6 +334,8 @@ def test_events_are_an_append_only_replayable_log(client, wh) -> None:
             break
         after = int(page["next_cursor"])
     assert replay == everything
+    by_cursor = client.get(url, params={"cursor": str(ids[1]), "limit": 1000}, headers=wh.auth()).json()["items"]
+    assert by_cursor == everything[2:]
     assert client.get(url, params={"after": ids[-1]}, headers=wh.auth()).json() == {"items": [], "next_cursor": None}
 
 

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query
 from warehouse import read
 from warehouse.api.deps import DB, Operator
 from warehouse.api.schemas import Page
+from warehouse.errors import BadInput
 
 router = APIRouter(prefix="/api/v1/yards", tags=["flights"])
 
@@ -54,6 +55,10 @@ def verification_queue(yard_id: str, db: DB, _: Operator, x_m: float | None = No
             description="Kinds: flight_stored, product_appeared, product_moved, product_missing, "
                         "relation_changed, verification. Poll with after = the last id you processed.")
 def list_events(yard_id: str, db: DB, _: Operator, after: Annotated[int, Query(ge=0)] = 0,
-                limit: Limit = read.DEFAULT_LIMIT) -> dict[str, Any]:
+                limit: Limit = read.DEFAULT_LIMIT, cursor: str | None = None) -> dict[str, Any]:
+    if cursor is not None:  # next_cursor is the id to continue after, as every list's cursor
+        if not cursor.isdigit():
+            raise BadInput("cursor is not one this server gave out")
+        after = max(after, int(cursor))
     with db.read() as conn:
         return read.list_events(conn, yard_id, after=after, limit=limit).as_json()

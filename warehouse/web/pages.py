@@ -37,7 +37,6 @@ import http
 import math
 import re
 import secrets
-import time
 from collections.abc import Callable, Coroutine, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache, lru_cache
@@ -56,7 +55,7 @@ from fastapi.staticfiles import StaticFiles
 
 from planner.frame import LocalFrame
 from warehouse import read, tables
-from warehouse.api.deps import DB, SESSION_COOKIE
+from warehouse.api.deps import DB, SESSION_COOKIE, now_s
 from warehouse.auth import (
     SESSION_LIFETIME_S,
     Principal,
@@ -199,10 +198,6 @@ def secure_cookies(request: Request) -> bool:
     settings = getattr(request.app.state, "settings", None)
     forced = getattr(settings, "session_secure", None)
     return bool(forced) if forced is not None else request.url.scheme == "https"
-
-
-def now_s() -> float:
-    return time.time()
 
 
 def parse_float(text: str | None) -> float | None:
