@@ -15,6 +15,19 @@ from sitl.scenario import PRESETS as SCENARIO_PRESETS
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("forklift", help="a twin as the next flight would see it after stacks were moved or removed",
+                       description="Writes the twin a flight --days later would upload: --moved products shifted "
+                                   "--distance-m north, --removed ones gone, every time shifted. The choice is "
+                                   "recorded in the twin's 'forklift' block.")
+    p.add_argument("twin", type=Path, help="a twin (yard-scan run's twin.json)")
+    p.add_argument("--moved", type=int, default=2, help="products to move (default 2)")
+    p.add_argument("--removed", type=int, default=1, help="products to take away (default 1)")
+    p.add_argument("--distance-m", type=float, default=4.0, help="how far north they move (default 4)")
+    p.add_argument("--days", type=float, default=1.0, help="how much later the flight is (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="which products (default 0)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="the new twin")
+    p.set_defaults(run=run_forklift)
+
     p = sub.add_parser("scenario", help="place products in a yard: scenario.json + products.geojson")
     p.add_argument("yard", help="yard GeoJSON (the planner's conventions)")
     g = p.add_mutually_exclusive_group()
@@ -69,6 +82,26 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--label", help="row label in the table (default: the scenario's preset or count)")
     p.add_argument("-o", "--output", help="output stem (default: beside the twin, <twin>.eval.json/.md)")
     p.set_defaults(run=run_eval)
+
+
+def run_forklift(args: argparse.Namespace) -> int:
+    from scanner.errors import BadTwin
+    from scanner.twin_io import read_twin, write_twin
+    from sitl.forklift import next_day
+
+    if args.moved < 0 or args.removed < 0 or args.days <= 0:
+        raise ScenarioError("--moved and --removed must be ≥ 0 and --days > 0")
+    try:
+        twin = read_twin(args.twin)
+    except BadTwin as exc:
+        raise ScenarioError(str(exc)) from None
+    out = next_day(twin, moved=args.moved, removed=args.removed, distance_m=args.distance_m, days=args.days,
+                   seed=args.seed)
+    write_twin(args.output, out)
+    f = out["forklift"]
+    print(f"moved {', '.join(f['moved']) or 'none'} {args.distance_m:g} m north; removed "
+          f"{', '.join(f['removed']) or 'none'}; {args.days:g} day(s) later -> {args.output}")
+    return 0
 
 
 def _add_camera_args(p: argparse.ArgumentParser, default_size: str = "3840x2160") -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import random
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -64,27 +63,31 @@ def seed_warehouse(db_url: str, work_dir: Path, *, yard_id: str = "y1", yard_nam
 
 @contextlib.contextmanager
 def running_server(app: Any) -> Iterator[str]:
-    """Serve `app` with uvicorn on 127.0.0.1 in a daemon thread; yields its base URL."""
+    """Serve `app` with uvicorn on 127.0.0.1 (a free port) in a daemon thread; yields its base URL.
+
+    uvicorn binds the port itself: handed a socket bound here instead (``sockets=[...]``), it
+    answered each request ~40 ms late (measured: 44 ms against 1.8 ms for the same request),
+    which is no server's real latency.
+    """
     import uvicorn
 
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on", access_log=False))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, name="pages-uvicorn", daemon=True)
+    from tests.conftest import free_tcp_port
+
+    port = free_tcp_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on",
+                                           access_log=False))
+    thread = threading.Thread(target=server.run, name="warehouse-uvicorn", daemon=True)
     thread.start()
     deadline = time.monotonic() + 20
     while not server.started:
         if not thread.is_alive() or time.monotonic() > deadline:
-            raise RuntimeError("uvicorn did not start")
+            raise RuntimeError("uvicorn did not start within 20 s")
         time.sleep(0.02)
     try:
         yield f"http://127.0.0.1:{port}"
     finally:
         server.should_exit = True
-        thread.join(timeout=10)
-        sock.close()
+        thread.join(timeout=15)
 
 
 def make_app(seeded: Seeded) -> Any:

@@ -430,3 +430,10 @@ def test_the_yard_page_of_1000_products_stays_small(pages_db_url, tmp_path) -> N
         assert r.text.count('<tr data-product-id=') == 1000 and r.text.count(' data-product-id=') == 2000
     finally:
         seeded.db.close()
+
+
+def test_flight_labels_of_a_product_that_stayed_put_are_merged() -> None:
+    from warehouse.web.pages import flight_labels
+
+    assert flight_labels([(0.0, 0.0, 1), (0.01, 0.0, 2), (4.0, 0.0, 3)], 0.05) == ["", "#1, #2", "#3"]
+    assert flight_labels([], 1.0) == []

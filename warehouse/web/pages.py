@@ -712,6 +712,24 @@ def product_page(yard_id: str, product_id: str, who: User, db: DB, msg: str | No
     return render("product.html", who=who, flash=flash(msg), yard=yard, p=product, ymap=ymap, **ctx)
 
 
+def flight_labels(points: Sequence[tuple[float, float, int]], tol: float) -> list[str]:
+    """A label per (x, y, flight) point: "#a, #b" on the last of the points that lie within `tol`
+    of each other (a product that stayed put), "" on the rest, so labels never sit on each other."""
+    groups: list[list[int]] = []
+    for i, (x, y, _) in enumerate(points):
+        for g in groups:
+            gx, gy, _ = points[g[0]]
+            if abs(x - gx) <= tol and abs(y - gy) <= tol:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    labels = [""] * len(points)
+    for g in groups:
+        labels[g[-1]] = ", ".join(f"#{points[i][2]}" for i in g)
+    return labels
+
+
 def product_context(yard_id: str, p: Mapping[str, Any], neighbours: list[Mapping[str, Any]],
                     ymap: YardMap) -> dict[str, Any]:
     """The product page's maps: its neighbourhood (to correct the position) and its history plot."""
@@ -743,8 +761,10 @@ def product_context(yard_id: str, p: Mapping[str, Any], neighbours: list[Mapping
                      "y": f2(-(my - half) - half * 0.08)}
     out["nb_font"] = f2(half / 11)
     out["nb_track"] = " ".join(f"{f2(h['x_m'])},{f2(-h['y_m'])}" for h in hist)
-    out["nb_hist"] = [{"x": f2(h["x_m"]), "y": f2(-h["y_m"]), "flight": h["flight_id"]} for h in hist[:-1]] \
-        if len(hist) > 1 else []
+    old_hist = hist[:-1] if len(hist) > 1 else []
+    old_labels = flight_labels([(h["x_m"], h["y_m"], h["flight_id"]) for h in old_hist], r)
+    out["nb_hist"] = [{"x": f2(h["x_m"]), "y": f2(-h["y_m"]), "flight": h["flight_id"], "label": label}
+                      for h, label in zip(old_hist, old_labels)]
     # The history plot: the product's positions over the flights, in time order.
     if hist:
         hx, hy = [h["x_m"] for h in hist], [h["y_m"] for h in hist]
@@ -759,9 +779,11 @@ def product_context(yard_id: str, p: Mapping[str, Any], neighbours: list[Mapping
         out["h_vb"] = f"{f2(hcx - w / 2)} {f2(-(hcy + h / 2))} {f2(w)} {f2(h)}"
         u = max(w, h) / 100  # one "unit" of the plot: 1 % of its size
         out["h_u"] = u
+        labels = flight_labels([(hh["x_m"], hh["y_m"], hh["flight_id"]) for hh in hist], 3 * u)
         out["h_pts"] = [{"x": f2(hh["x_m"]), "y": f2(-hh["y_m"]), "s": f2(max(hh["sigma_m"] or 0, 0)),
-                         "flight": hh["flight_id"], "b": trust_bucket(hh["trust"]), "lx": f2(hh["x_m"] + 2.5 * u),
-                         "ly": f2(-hh["y_m"] - 2.5 * u)} for hh in hist]
+                         "flight": hh["flight_id"], "label": label, "b": trust_bucket(hh["trust"]),
+                         "lx": f2(hh["x_m"] + 2.5 * u), "ly": f2(-hh["y_m"] - 2.5 * u)}
+                        for hh, label in zip(hist, labels)]
         out["h_line"] = " ".join(f"{f2(hh['x_m'])},{f2(-hh['y_m'])}" for hh in hist)
         out["h_head"] = (arrow_head(hist[-2]["x_m"], -hist[-2]["y_m"], hist[-1]["x_m"], -hist[-1]["y_m"], 4 * u)
                          if len(hist) > 1 else "")
