@@ -30,6 +30,8 @@ log = logging.getLogger(__name__)
 DEFAULT_DB_URL = "sqlite:///var/warehouse.db"
 SQLITE_BUSY_TIMEOUT_S = 30.0
 PG_CONNECT_TIMEOUT_S = 10
+PG_LOCK_TIMEOUT = "60s"
+PG_STATEMENT_TIMEOUT = "300s"
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 _WRITE = "yardscan_write"
 
@@ -60,8 +62,12 @@ def make_engine(url: str) -> Engine:
         engine = sa.create_engine(u, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_S})
         _sqlite_events(engine)
         return engine
+    # Every wait ends: a writer queued behind another on the yard's lock gives up after
+    # PG_LOCK_TIMEOUT (the API answers 503 and the daemon's outbox retries later).
     return sa.create_engine(u, pool_pre_ping=True, pool_size=5, max_overflow=10,
-                            connect_args={"connect_timeout": PG_CONNECT_TIMEOUT_S})
+                            connect_args={"connect_timeout": PG_CONNECT_TIMEOUT_S,
+                                          "options": f"-c lock_timeout={PG_LOCK_TIMEOUT} "
+                                                     f"-c statement_timeout={PG_STATEMENT_TIMEOUT}"})
 
 
 def _sqlite_events(engine: Engine) -> None:

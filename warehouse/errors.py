@@ -63,6 +63,12 @@ class UnsupportedMediaType(WarehouseError):
     http_status = 415
 
 
+class RequestTimeout(WarehouseError):
+    """The client stopped sending its body before it was complete."""
+
+    http_status = 408
+
+
 class DatabaseError(WarehouseError):
     """The database cannot be reached, is of an unknown kind, or is not migrated."""
 

@@ -130,8 +130,9 @@ def distance_m(ax: float, ay: float, bx: float, by: float) -> float:
 
 
 def bearing_deg(ax: float, ay: float, bx: float, by: float) -> float:
-    """Compass bearing from a to b in the local frame (0 = north, 90 = east)."""
-    return round(math.degrees(math.atan2(bx - ax, by - ay)) % 360.0, 2)
+    """Compass bearing from a to b in the local frame (0 = north, 90 = east), in [0, 360)."""
+    bearing = round(math.degrees(math.atan2(bx - ax, by - ay)) % 360.0, 2)
+    return 0.0 if bearing >= 360.0 else bearing  # a hair west of north rounds to 360
 
 
 COMPASS = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")

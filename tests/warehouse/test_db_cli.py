@@ -166,3 +166,21 @@ def test_two_uploads_at_once_both_land(wh) -> None:
         flights = httpx.get(f"{base_url}/api/v1/yards/{wh.yard_id}/flights", headers=wh.auth(),
                             timeout=30).json()["items"]
         assert sorted(f["products"] for f in flights) == [300, 300]
+
+
+def test_a_stalled_upload_times_out_with_408(wh) -> None:
+    import socket
+
+    from warehouse.api.app import Settings, create_app
+
+    app = create_app(Settings(db_url=wh.url, body_timeout_s=0.5), db=wh.db)
+    with running_server(app) as base_url:
+        port = int(base_url.rsplit(":", 1)[1])
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+            s.sendall((f"POST /api/v1/yards/{wh.yard_id}/twins HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                       f"Authorization: Bearer {wh.drone_token}\r\nContent-Type: application/json\r\n"
+                       "Content-Length: 1000\r\n\r\n{\"schema\"").encode())
+            answer = ""
+            while "did not arrive" not in answer and (chunk := s.recv(4096)):
+                answer += chunk.decode()
+        assert answer.startswith("HTTP/1.1 408") and "did not arrive" in answer

@@ -80,6 +80,15 @@ def test_trust_grows_with_agreeing_flights_and_decays_with_age() -> None:
     assert rules.decayed_trust(4.0, rules.TRUST_HALF_LIFE_S) == pytest.approx(2.0)
 
 
+@pytest.mark.parametrize(("dx", "dy", "bearing", "name"), [
+    (0.0, 4.0, 0.0, "N"), (-1e-4, 4.0, 0.0, "N"), (3.0, 3.0, 45.0, "NE"), (4.0, 0.0, 90.0, "E"),
+    (0.0, -4.0, 180.0, "S"), (-4.0, 0.0, 270.0, "W"), (-3.0, 3.0, 315.0, "NW"),
+])
+def test_bearing_and_compass(dx, dy, bearing, name) -> None:
+    b = rules.bearing_deg(0.0, 0.0, dx, dy)
+    assert b == pytest.approx(bearing) and 0.0 <= b < 360.0 and rules.compass(b) == name
+
+
 def test_agreeing_positions_fuse_and_sigma_shrinks() -> None:
     out = rules.merge(state(0.0, 0.0, sigma=0.1), seen(0.2, 0.0, sigma=0.1)).state
     assert out.x_m == pytest.approx(0.1) and out.sigma_m == pytest.approx(0.1 / math.sqrt(2), abs=1e-4)

@@ -29,6 +29,7 @@ CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' 
 class Settings:
     db_url: str
     max_upload_bytes: int = DEFAULT_MAX_UPLOAD_MB * 2**20
+    body_timeout_s: float = 120.0  # a 2 MB twin takes seconds even over a weak link
     session_secure: bool | None = None  # None: Secure cookies exactly when the request came over HTTPS
 
 

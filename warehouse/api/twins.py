@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 
 from fastapi import APIRouter, Request
@@ -12,7 +13,7 @@ from scanner.errors import BadTwin
 from scanner.twin_io import validate_twin
 from warehouse.api.deps import DB, Drone, now_s
 from warehouse.api.schemas import Error, FlightStored
-from warehouse.errors import BadInput, BadTwinBody, PayloadTooLarge, UnsupportedMediaType
+from warehouse.errors import BadInput, BadTwinBody, PayloadTooLarge, RequestTimeout, UnsupportedMediaType
 from warehouse.ingest import store_twin
 
 router = APIRouter(prefix="/api/v1/yards", tags=["twins"])
@@ -30,7 +31,8 @@ async def upload_twin(yard_id: str, request: Request, db: DB, who: Drone) -> JSO
     ctype = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
     if ctype != "application/json" and not ctype.endswith("+json"):
         raise UnsupportedMediaType("send the twin as Content-Type: application/json")
-    body = await read_limited(request, request.app.state.settings.max_upload_bytes)
+    settings = request.app.state.settings
+    body = await read_limited(request, settings.max_upload_bytes, settings.body_timeout_s)
     twin = await run_in_threadpool(parse_twin, body)  # off the event loop: ~0.2 s for 1,000 products
     stored = await run_in_threadpool(store_twin, db, yard_id, twin, who.name, now_s(), body)
     return JSONResponse({"flight_id": stored.flight_id}, status_code=201 if stored.created else 200)
@@ -51,15 +53,20 @@ def parse_twin(body: bytes) -> dict:
     return twin
 
 
-async def read_limited(request: Request, limit_bytes: int) -> bytes:
-    """The request body, or PayloadTooLarge as soon as it passes `limit_bytes`."""
+async def read_limited(request: Request, limit_bytes: int, timeout_s: float) -> bytes:
+    """The request body; PayloadTooLarge as soon as it passes `limit_bytes`, RequestTimeout when
+    it is not complete within `timeout_s` (a client that stalls mid-body holds nothing forever)."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit_bytes:
         raise PayloadTooLarge(f"the body is over the limit of {limit_bytes // 2**20} MiB")
     chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > limit_bytes:
-            raise PayloadTooLarge(f"the body is over the limit of {limit_bytes // 2**20} MiB")
-        chunks.append(chunk)
+    try:
+        async with asyncio.timeout(timeout_s):
+            async for chunk in request.stream():
+                size += len(chunk)
+                if size > limit_bytes:
+                    raise PayloadTooLarge(f"the body is over the limit of {limit_bytes // 2**20} MiB")
+                chunks.append(chunk)
+    except TimeoutError:
+        raise RequestTimeout(f"the body did not arrive within {timeout_s:g} s") from None
     return b"".join(chunks)
