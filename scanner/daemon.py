@@ -484,7 +484,8 @@ async def _nap(stop: asyncio.Event, delay_s: float) -> None:
 # ---- the real scanner core ---------------------------------------------------------------
 
 CORE_OPTION_DEFAULTS: dict[str, Any] = {
-    "tag_size_m": 0.20, "tag_height_m": TagSpec().height_m, "tau_px": DEFAULT_TAU_PX, "id_pattern": DEFAULT_ID_PATTERN, "hfov_deg": DEFAULT_HFOV_DEG,
+    "tag_size_m": 0.20, "tag_height_m": TagSpec().height_m, "tau_px": DEFAULT_TAU_PX,
+    "id_pattern": DEFAULT_ID_PATTERN, "hfov_deg": DEFAULT_HFOV_DEG,
 }
 
 
