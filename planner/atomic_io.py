@@ -2,7 +2,8 @@
 
 A reader (a person, the scanner daemon, a crashed-and-restarted job) sees either the old
 file or the new one, never a torn one: the data goes to a temporary file in the target's
-directory, is fsynced, then `os.replace`d over the target.
+directory, is fsynced, then `os.replace`d over the target, and the directory is fsynced so the
+rename survives a power cut too.
 """
 
 from __future__ import annotations
@@ -29,6 +30,23 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _fsync_dir(p.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make the rename itself durable: until the folder is synced, a power cut (how a drone stops)
+    can bring back the old file, or none. Where a file system cannot sync a folder, nothing is lost
+    that the rename had not already risked."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
