@@ -1,4 +1,4 @@
-"""The JSON digital twin (`docs/twin.schema.json`): build it from a graph, merge twins.
+"""The JSON digital twin (`scanner/twin.schema.json`): build it from a graph, merge twins.
 
 A twin holds *evidence* (counts, running means, first/last sightings, raw geodetic fixes,
 each relation's raw trust φ) and *derived* fields (effective relation trust, reciprocity,

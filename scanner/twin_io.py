@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import functools
+import importlib.resources
 import json
 import os
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, Mapping
 
 import fastjsonschema
@@ -15,7 +15,8 @@ from planner.atomic_io import write_json_atomic
 
 from .errors import BadTwin
 
-SCHEMA_PATH = Path(__file__).resolve().parent.parent / "docs" / "twin.schema.json"
+# Package data, so an installed wheel checks twins as a source checkout does.
+SCHEMA_RESOURCE = importlib.resources.files("scanner").joinpath("twin.schema.json")
 
 
 def write_twin(path: str | os.PathLike[str], twin: Mapping[str, Any]) -> None:
@@ -43,7 +44,7 @@ def read_twin(path: str | os.PathLike[str], validate: bool = True) -> dict[str, 
 
 
 def validate_twin(twin: Any, name: str = "twin") -> None:
-    """Check `twin` against docs/twin.schema.json; `BadTwin` naming the first violation.
+    """Check `twin` against the twin schema (scanner/twin.schema.json); `BadTwin` naming the first violation.
 
     The error's `pointer` is the JSON Pointer of the offending member ("" for the root).
     The schema uses only keywords that mean the same in JSON Schema draft 7 and 2020-12, so it
@@ -60,8 +61,13 @@ def validate_twin(twin: Any, name: str = "twin") -> None:
                       pointer="/" + "/".join(parts) if parts else "") from None
 
 
+def load_twin_schema() -> dict[str, Any]:
+    """The twin's JSON Schema (draft 2020-12), as shipped with the package."""
+    return json.loads(SCHEMA_RESOURCE.read_text(encoding="utf-8"))
+
+
 @functools.cache
 def compiled_twin_schema() -> Callable[[Any], Any]:
-    schema = json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
+    schema = load_twin_schema()
     schema["$schema"] = "http://json-schema.org/draft-07/schema#"
     return fastjsonschema.compile(schema)

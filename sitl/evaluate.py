@@ -1,4 +1,4 @@
-"""Evaluation: how well a digital twin (docs/twin.schema.json) matches the ground truth.
+"""Evaluation: how well a digital twin (scanner/twin.schema.json) matches the ground truth.
 
 Products are matched by ID. The metrics, in the layout of the paper's Tables 2 and 3:
 

@@ -4,16 +4,15 @@ the reference validator (jsonschema, draft 2020-12 as the schema declares) does.
 from __future__ import annotations
 
 import copy
-import json
 
 import jsonschema
 import pytest
 
 from scanner.errors import BadTwin
-from scanner.twin_io import SCHEMA_PATH, validate_twin
+from scanner.twin_io import load_twin_schema, validate_twin
 from tests.warehouse.twins import Flight, grid_positions, make_twin
 
-REFERENCE = jsonschema.Draft202012Validator(json.loads(SCHEMA_PATH.read_text(encoding="utf-8")))
+REFERENCE = jsonschema.Draft202012Validator(load_twin_schema())
 
 
 def mutations(twin: dict) -> list[tuple[str, dict]]:
