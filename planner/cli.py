@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -26,7 +27,7 @@ from planner.camera import DEFAULT_HFOV_DEG, CameraModel
 from planner.energy import EnergyModel
 from planner.errors import (InfeasiblePlan, ParameterError, PlanFileError, PlannerError, VehicleUnreachable,
                             YardError)
-from planner.model import Battery, Plan, TagSpec
+from planner.model import Battery, FeatureUse, Plan, TagSpec
 from planner.pipeline import PlanOptions
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_UNREACHABLE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -119,17 +120,22 @@ def run_plan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+MAX_FEATURE_LINES = 40
+
+
 def summary(plan: Plan, outdir: Path | None = None) -> str:
-    """The human summary printed after planning."""
+    """The human summary printed after planning: plain text, names escaped (`plain_text`)."""
+    from planner.geojson_io import plain_text
     from planner.preview import format_duration
 
     fw, fh = plan.footprint_m
     lon, lat = plan.yard.dock_lonlat
     dock = "given" if plan.yard.dock_given else "derived: boundary point nearest the centroid"
     lines = [
-        f"yard         {plan.yard.name}: {plan.yard.area_m2 / 1e4:.2f} ha, free {plan.yard.free_area_m2 / 1e4:.2f} ha, "
-        f"{len(plan.yard.obstacles)} obstacle(s)",
+        f"yard         {plain_text(plan.yard.name)}: {plan.yard.area_m2 / 1e4:.2f} ha, "
+        f"free {plan.yard.free_area_m2 / 1e4:.2f} ha, {len(plan.yard.obstacles)} obstacle(s)",
         f"dock         lat {lat:.6f}, lon {lon:.6f} ({dock})",
+        *feature_lines(plan.yard.features),
         f"altitude     {plan.altitude_m:.1f} m (readable up to {plan.readable_altitude_m:.1f} m), "
         f"footprint {fw:.1f} x {fh:.1f} m at the stack tops",
         f"spacing      {plan.spacing_m:.2f} m",
@@ -144,6 +150,21 @@ def summary(plan: Plan, outdir: Path | None = None) -> str:
         lines.append(f"written      {outdir}/plan.json, sortie-01..{len(plan.sorties):02d}.plan, "
                      "path.geojson, preview.png")
     return "\n".join(lines)
+
+
+def feature_lines(uses: Sequence[FeatureUse], limit: int = MAX_FEATURE_LINES) -> list[str]:
+    """One summary line per input feature saying what it was taken as, e.g.
+    'feature 1    "hall 3": obstacle (no role, within the yard)'; past `limit` features, one
+    line counts the rest by use."""
+    from planner.geojson_io import describe_feature
+
+    lines = [f"{u.label:<12} {describe_feature(u)}" for u in uses[:limit]]
+    rest = uses[limit:]
+    if rest:
+        counts = Counter(u.taken_as for u in rest)
+        lines.append(f"{'...':<12} {len(rest)} more feature(s): "
+                     + ", ".join(f"{n} {kind}" for kind, n in sorted(counts.items())))
+    return lines
 
 
 class _Progress:

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 # The executor and MAVSDK are imported when `fly` runs, so that `yard-plan plan` (which
 # registers this subcommand) never loads the MAVSDK native library.
 
-DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
+DEFAULT_CONNECT = "udpin://127.0.0.1:14540"  # loopback: listening on every interface must be asked for
 EXIT_ABORTED = 130
 
 
@@ -43,6 +43,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("outdir", type=Path, metavar="OUTDIR", help="directory holding plan.json")
     p.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
                    help=f"MAVSDK connection URL (default {DEFAULT_CONNECT})")
+    # A string, checked in `run`, so that a bad value is one `yard-plan: error:` line (exit 2).
+    p.add_argument("--sysid", default=None, metavar="N",
+                   help="fly only the autopilot with MAVLink system id N (1-255); default: the "
+                        "first autopilot heard. Other systems are logged and ignored")
     p.add_argument("--charge-to", type=float, default=0.95, metavar="FRACTION",
                    help="battery level to wait for before each sortie (default 0.95)")
     p.add_argument("--connect-timeout-s", type=float, default=30.0, metavar="S",
@@ -69,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError(f"--charge-to must lie in (0, 1], got {args.charge_to}")
     if args.connect_timeout_s <= 0 or args.warmup_s < 0:
         raise ParameterError("--connect-timeout-s must be positive and --warmup-s >= 0")
+    sysid = parse_sysid(args.sysid)
     outdir: Path = args.outdir
     plan_path = outdir / "plan.json"
     plan = read_plan(plan_path)
@@ -83,21 +88,37 @@ def run(args: argparse.Namespace) -> int:
         raise FlightStateError(f"{state_path} belongs to another plan; remove it to start over")
     progress = TqdmProgress()
     control = StopControl()
+    others: list[int] = []
     try:
-        summary = asyncio.run(_fly(args, plan, plan_id, state_path, options, control, progress))
+        summary = asyncio.run(_fly(args, sysid, plan, plan_id, state_path, options, control,
+                                   progress, others))
     except (FlightStopped, FlightAborted) as exc:
         progress.close()  # before the message, so the bar does not overwrite it
         print(f"yard-plan fly: {exc}", file=sys.stderr)
         return 0 if isinstance(exc, FlightStopped) else EXIT_ABORTED
     finally:
         progress.close()
-    print(format_summary(summary))
+    print(format_summary(summary, others))
     return 0
 
 
-async def _fly(args: argparse.Namespace, plan: Any, plan_id: str, state_path: Path,
-               options: FlyOptions, control: StopControl, progress: TqdmProgress
-               ) -> FlightSummary:
+def parse_sysid(text: str | None) -> int | None:
+    """`--sysid`: a MAVLink system id, 1..255 (0 is the broadcast address, not a system)."""
+    if text is None:
+        return None
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = -1
+    if not 1 <= value <= 255:
+        raise ParameterError(f"--sysid must be a MAVLink system id 1..255, got {text!r}")
+    return value
+
+
+async def _fly(args: argparse.Namespace, sysid: int | None, plan: Any, plan_id: str,
+               state_path: Path, options: FlyOptions, control: StopControl,
+               progress: TqdmProgress, others: list[int]) -> FlightSummary:
+    """Fly; `others` gets the system ids heard on the link besides ours."""
     from planner.fly import Flight
     from planner.vehicle import connect_vehicle
 
@@ -110,23 +131,32 @@ async def _fly(args: argparse.Namespace, plan: Any, plan_id: str, state_path: Pa
 
     loop.add_signal_handler(signal.SIGINT, interrupted)
     try:
-        async with connect_vehicle(args.connect, args.connect_timeout_s) as vehicle:
+        async with connect_vehicle(args.connect, args.connect_timeout_s, sysid) as vehicle:
             progress.note(f"plan {args.outdir / 'plan.json'}: {len(plan.sorties)} sorties, "
                           f"{plan.length_m / 1000:.2f} km, {plan.energy_wh:.1f} Wh on a "
                           f"{plan.battery.capacity_wh:g} Wh pack (reserve "
-                          f"{plan.battery.reserve:.0%}); connected on {args.connect}")
-            with FlightLog(args.outdir / FLIGHT_LOG_NAME) as flog:
-                flight = Flight(plan, plan_id, vehicle, state_path, flog, options, control,
-                                progress, plan_dir=args.outdir)
-                return await flight.run(args.from_sortie)
+                          f"{plan.battery.reserve:.0%}); connected on {args.connect} to system "
+                          f"{vehicle.system_id}")
+            try:
+                with FlightLog(args.outdir / FLIGHT_LOG_NAME) as flog:
+                    flight = Flight(plan, plan_id, vehicle, state_path, flog, options, control,
+                                    progress, plan_dir=args.outdir)
+                    return await flight.run(args.from_sortie)
+            finally:
+                others[:] = vehicle.other_system_ids
     finally:
         loop.remove_signal_handler(signal.SIGINT)
 
 
-def format_summary(s: FlightSummary) -> str:
+def format_summary(s: FlightSummary, other_systems: list[int] | None = None) -> str:
+    others = ""
+    if other_systems:
+        n = len(other_systems)
+        others = (f"{n} other MAVLink system{'' if n == 1 else 's'} heard and ignored (system "
+                  f"id {', '.join(map(str, other_systems))})")
     if s.dry_run:
         return (f"dry run: {s.sorties_planned} sorties uploaded, read back and identical; "
-                "the vehicle was not armed")
+                "the vehicle was not armed") + (f"\n  others:      {others}" if others else "")
     ratio = f" ({s.energy_used_wh / s.energy_planned_wh:.0%} of plan)" \
         if s.energy_planned_wh > 0 else ""
     return "\n".join([
@@ -137,7 +167,7 @@ def format_summary(s: FlightSummary) -> str:
         f"  energy:      {s.energy_used_wh:.1f} Wh used, {s.energy_planned_wh:.1f} Wh planned"
         + ratio,
         f"  time:        {_hms(s.vehicle_time_s)} vehicle, {_hms(s.wall_time_s)} wall",
-    ])
+    ] + ([f"  others:      {others}"] if others else []))
 
 
 def _hms(seconds: float) -> str:

@@ -11,7 +11,7 @@ a replanned remainder (new sorties, new waypoints such as a resume point inside 
 still refers to the same swaths. The file format is `yardscan.flight-state/1`:
 
     {"schema": ..., "plan_id": sha256 of plan.json, "next_number": int, "energy_scale": float,
-     "route": [waypoint...] (what the sorties' route_index values index),
+     "energy_scale_weight_wh": float | null, "route": [waypoint...] (what the sorties' route_index values index),
      "done": [{"number", "origin", "plan_index", "last_reached", "complete", "energy_used_wh",
                "length_m"}...],
      "pending": [sortie...], "active": {"sortie": sortie, "phase", "last_reached",
@@ -20,6 +20,11 @@ still refers to the same swaths. The file format is `yardscan.flight-state/1`:
 
 where a sortie is {"number", "origin", "plan_index", "sortie": the planner's `Sortie` with its
 waypoints in the plan's local frame: [{x_m, y_m, kind, swath, route_index}...]}.
+
+`energy_scale` and `energy_scale_weight_wh` are the consumption prior for the next sortie
+(`planner.consumption`): the scale, and how many Wh of modelled flight it is worth. Files
+written before the weight was kept have no `energy_scale_weight_wh`; it reads as null, which
+means the initial weight.
 """
 
 from __future__ import annotations
@@ -97,6 +102,7 @@ class FlightState:
     active: ActiveSortie | None = None
     next_number: int = 1
     energy_scale: float = 1.0  # observed / modelled consumption, carried across sorties
+    energy_scale_weight_wh: float | None = None  # its weight (None: the initial one)
     totals: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -152,8 +158,9 @@ def set_phase(state: FlightState, phase: str, rtl_reason: str | None = None) -> 
         state, active=dataclasses.replace(active, phase=phase, rtl_reason=reason))
 
 
-def set_energy_scale(state: FlightState, scale: float) -> FlightState:
-    return dataclasses.replace(state, energy_scale=scale)
+def set_energy_scale(state: FlightState, scale: float, weight_wh: float) -> FlightState:
+    """Keep the consumption prior for the next sortie: `scale`, worth `weight_wh` Wh."""
+    return dataclasses.replace(state, energy_scale=scale, energy_scale_weight_wh=weight_wh)
 
 
 def active_complete(state: FlightState) -> bool:
@@ -226,10 +233,15 @@ def state_from_json(data: Any) -> FlightState:
                 **{**active, "sortie": _sortie(active["sortie"])}),
             next_number=int(data["next_number"]),
             energy_scale=float(data["energy_scale"]),
+            energy_scale_weight_wh=_optional_float(data.get("energy_scale_weight_wh")),
             totals={k: float(v) for k, v in data["totals"].items()},
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise FlightStateError(f"malformed flight state: {exc}") from exc
+
+
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
 
 
 def _sortie(data: dict[str, Any]) -> SortieSpec:

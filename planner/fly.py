@@ -15,16 +15,29 @@
    one about once a second) and MISSION_CURRENT (which fills the gaps after a link loss). After
    every reached waypoint the flight state is written atomically (`planner.flight_state`) and
    a line is appended to `flight-log.jsonl` (`planner.flight_log`).
-4. **Watch the battery.** From telemetry, integrate the plan's energy model over the flown track
-   and compare it with what the battery reports: their ratio (`energy_scale`) scales the
-   estimate of the energy needed to return home from where the vehicle is (PX4's RTL: climb
-   to RTL_RETURN_ALT, straight line home, descend). When the remaining energy falls below that
-   need plus the reserve — and finishing the planned sortie would dip more than
-   `RESERVE_TOLERANCE` into the reserve — command RTL.
-5. **Land.** Wait for the landing and the disarm. A sortie cut short (by us, by the operator or
-   by PX4's own failsafe) gets its remainder — from the interrupted swath, backed off by the
-   plan's overlap — replanned into new sorties with the planner's own splitter and the
-   energy model scaled by the observed consumption.
+4. **Watch the battery.** Compare the plan's own energy count for the progress made
+   (`flown_energy_wh`: climb, planned path to the vehicle, corners) with what the battery
+   reports (its energy counter where the autopilot has one, else the drop of its
+   percentage): `planner.consumption.estimate` turns them, with the
+   prior carried in the flight state, into the consumption scale (`energy_scale`), which
+   scales the estimate of the energy needed to return home from where the vehicle is (PX4's
+   RTL: climb to RTL_RETURN_ALT, straight line home, descend). When the remaining energy
+   falls below that need plus the reserve — and finishing the planned sortie costs more than
+   the RTL and would dip more than `RESERVE_TOLERANCE` into the reserve — command RTL
+   (`return_due`).
+5. **Land.** Wait for the landing and the disarm. The same estimate, with the sortie's last
+   samples, becomes the prior of the next sortie (`planner.consumption.next_prior`). A sortie
+   cut short (by us, by the operator or by PX4's own failsafe) gets its remainder — from the
+   interrupted swath, backed off by the plan's overlap — replanned into new sorties with the
+   planner's own splitter and the energy model scaled by that estimate (never below ×1).
+
+Progress: no sortie is flown that cannot cover new swath, and the executor never loops. A
+replan whose first swath left a full charge less the reserve cannot fly at the estimate
+(with the way there and back) fails with `PackTooSmall` (exit 2), saying the numbers. A sortie
+cut short before covering any new swath (`new_sweep_m`) gets one more try; if the next one
+covers none either, the executor stops: with `ConsumptionUnstable` (exit 1) when both were sent
+home for low battery — they were planned to fit, so the estimate does not describe the
+battery — and with a `VehicleError` otherwise.
 
 Resuming: when the state file names an active sortie, `Flight.run` first works out what the
 vehicle is doing (flying that mission, returning, or landed) and continues from there.
@@ -50,19 +63,24 @@ from typing import Protocol
 
 import numpy as np
 
+from planner import consumption as cons
 from planner import flight_state as fs
-from planner.energy import EnergyModel, horizontal_energy_wh, power_w, vertical_energy_wh
+from planner.consumption import ConsumptionEstimate, ConsumptionPrior
+from planner.energy import (
+    EnergyModel, horizontal_energy_wh, hover_energy_wh, power_w, vertical_energy_wh,
+)
 from planner.errors import (
-    InfeasiblePlan, ParameterError, PlanFileError, PlannerError, UploadRejected, VehicleError,
+    ConsumptionUnstable, InfeasiblePlan, PackTooSmall, ParameterError, PlanFileError, PlannerError,
+    UploadRejected, VehicleError,
 )
 from planner.flight_log import FlightLog
 from planner.flight_state import FlightState, SortieSpec
 from planner.frame import LocalFrame
 from planner.mission import MissionItem, sortie_mission_items
-from planner.model import XY, Plan, Route, Sortie
+from planner.model import XY, Plan, Route, Sortie, Waypoint
 from planner.plan_io import sortie_file_name
 from planner.route import PathFinder
-from planner.sorties import FlightProfile, route_of, sortie_energy_wh, split_route
+from planner.sorties import MIN_PROGRESS_M, FlightProfile, route_of, sortie_energy_wh, split_route
 from planner.vehicle import MISSION_STATE_COMPLETE, Vehicle, VehicleStatus
 
 log = logging.getLogger(__name__)
@@ -75,11 +93,14 @@ POSITIONAL_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LAND, MAV_CMD
 # MAVLink frames that mean the same to PX4 (float vs int coordinates).
 _FRAME_ALIASES = {5: 0, 6: 3, 11: 10}
 
-DEFAULT_RTL_RETURN_ALT_M = 30.0
 MIS_DIST_1WP_FILL = 0.8  # inserted transit waypoints are spaced at 80 % of MIS_DIST_1WP
 MAX_APPROACH_M = 2000.0  # a vehicle farther than this from the first waypoint is not at the dock
-MIN_MODELLED_WH = 0.2  # below this, the observed/modelled ratio is noise: keep the prior
-ENERGY_SCALE_BOUNDS = (0.5, 5.0)
+# Where the battery reports only its percentage (no energy counter), the RTL decision keeps
+# this much more of the pack in hand: PX4 derives the percentage from the voltage, and on PX4
+# v1.15.4 SIH it ran up to 12 points ahead of the simulated pack in mid-flight.
+PERCENT_ONLY_MARGIN = 0.10
+# PX4's mission transfer times out now and then right after a new MAVSDK instance connects.
+UPLOAD_ATTEMPTS = 3
 AIRBORNE_ALT_M = 0.3  # below this relative altitude an armed vehicle counts as on the ground
 WAYPOINT_MATCH_M = 0.5
 # A sortie that can still finish its planned path home may dip this far (fraction of capacity)
@@ -223,14 +244,115 @@ def fit_first_waypoint(items: Sequence[MissionItem], vehicle_xy: XY, frame: Loca
     return [dataclasses.replace(i, seq=s) for s, i in enumerate(out)], n
 
 
+@dataclass(frozen=True)
+class Px4Profile:
+    """How PX4 takes off, comes home on RTL and lands, beyond what the plan's model counts.
+
+    Measured on PX4 v1.15.4 SIH. Take-off: the vehicle leaves the ground about 4 s after
+    arming and climbs at MPC_TKO_SPEED (6.6 m took 6 s), 10 s in all against 2.2 s at the
+    model's climb rate. RTL (an 84 m return from 6.6 m, RTL_RETURN_ALT 10 m): 47 s from the
+    command to the disarm, against 25 s at the model's rates: PX4 first stops and turns home
+    (about 5 s before the straight line starts) and stops again over home (2 s); below
+    MPC_LAND_ALT1 it descends at MPC_LAND_SPEED (10 m took 15 s); after touch-down its land
+    detector needs about 4 s, then it waits COM_DISARM_LAND before disarming. A battery that
+    drains in time (PX4 SIH's) pays for all of it, a real pack at least for the hovering part;
+    every sortie's take-off and landing go the same way.
+    """
+
+    return_alt_m: float = 30.0  # RTL_RETURN_ALT
+    land_speed_m_s: float = 0.7  # MPC_LAND_SPEED
+    slow_below_m: float = 10.0  # MPC_LAND_ALT1
+    takeoff_speed_m_s: float = 1.5  # MPC_TKO_SPEED
+    spool_s: float = 4.0  # from arming to leaving the ground
+    turn_s: float = 7.0  # stop and turn home, stop over home
+    disarm_s: float = 6.0  # the land detector, then COM_DISARM_LAND (2 s by default)
+
+    def __post_init__(self) -> None:
+        if not (self.return_alt_m >= 0 and self.land_speed_m_s > 0 and self.slow_below_m >= 0
+                and self.takeoff_speed_m_s > 0 and self.spool_s >= 0 and self.turn_s >= 0
+                and self.disarm_s >= 0):
+            raise ValueError(f"a PX4 profile needs non-negative values and speeds, got {self}")
+
+
+LAND_DETECT_S = 4.0  # PX4's land detector, before COM_DISARM_LAND starts counting
+
+
+def takeoff_energy_wh(model: EnergyModel, altitude_m: float, profile: Px4Profile) -> float:
+    """Energy from arming to `altitude_m` as PX4 takes off: spooling up, hovering-equivalent,
+    then the climb at `takeoff_speed_m_s`."""
+    climb_m = max(altitude_m, 0.0)
+    climb_wh = power_w(model, 0.0, profile.takeoff_speed_m_s) * climb_m / \
+        profile.takeoff_speed_m_s / 3600.0
+    return hover_energy_wh(model, profile.spool_s) + climb_wh
+
+
+def landing_energy_wh(model: EnergyModel, altitude_m: float, profile: Px4Profile) -> float:
+    """Energy to land from `altitude_m` as PX4 does: at the model's descent rate down to
+    `slow_below_m`, then at `land_speed_m_s`, then hovering-equivalent until the disarm."""
+    slow_m = min(max(altitude_m, 0.0), profile.slow_below_m)
+    slow_wh = power_w(model, 0.0, -profile.land_speed_m_s) * slow_m / profile.land_speed_m_s / 3600.0
+    return (vertical_energy_wh(model, -(max(altitude_m, 0.0) - slow_m)) + slow_wh
+            + hover_energy_wh(model, profile.disarm_s))
+
+
+def sortie_overhead_wh(model: EnergyModel, altitude_m: float, profile: Px4Profile) -> float:
+    """What PX4's take-off and landing cost beyond the planner's climb and descent."""
+    return (takeoff_energy_wh(model, altitude_m, profile) - vertical_energy_wh(model, altitude_m)
+            + landing_energy_wh(model, altitude_m, profile)
+            - vertical_energy_wh(model, -altitude_m))
+
+
 def return_energy_wh(model: EnergyModel, distance_m: float, altitude_m: float,
-                     rtl_return_alt_m: float, speed_m_s: float) -> float:
-    """Energy for PX4's RTL from here: climb to RTL_RETURN_ALT if lower, fly home, descend."""
-    climb_m = max(rtl_return_alt_m - altitude_m, 0.0)
-    cruise_alt_m = max(altitude_m, rtl_return_alt_m)
-    return (vertical_energy_wh(model, climb_m)
+                     speed_m_s: float, profile: Px4Profile = Px4Profile()) -> float:
+    """Energy for PX4's RTL from here, to the disarm: stop and turn, climb to RTL_RETURN_ALT if
+    lower, fly home in a straight line, land (`landing_energy_wh`)."""
+    climb_m = max(profile.return_alt_m - altitude_m, 0.0)
+    cruise_alt_m = max(altitude_m, profile.return_alt_m)
+    return (hover_energy_wh(model, profile.turn_s) + vertical_energy_wh(model, climb_m)
             + horizontal_energy_wh(model, distance_m, speed_m_s)
-            + vertical_energy_wh(model, -cruise_alt_m))
+            + landing_energy_wh(model, cruise_alt_m, profile))
+
+
+def return_due(remaining_wh: float, need_wh: float, reserve_wh: float, finish_wh: float,
+               return_wh: float, tolerance_wh: float) -> bool:
+    """Whether to cut the sortie short and command RTL now.
+
+    * `remaining_wh` — what the battery holds; `reserve_wh` — what must be left on landing;
+    * `need_wh` — PX4's RTL from here (`return_energy_wh`, scaled) plus what is spent until
+      the next look at the telemetry; `return_wh` — the RTL alone;
+    * `finish_wh` — the rest of the sortie as planned: its path ends on the dock;
+    * `tolerance_wh` — how far finishing may dip into the reserve (`RESERVE_TOLERANCE`).
+
+    Returning is due when the RTL no longer fits above the reserve, unless finishing the
+    sortie is the cheaper way home or stays within the tolerance of the reserve: near the
+    end of a sortie, or on a pack so small that PX4's RTL (which first climbs to
+    RTL_RETURN_ALT) costs more than the planned path home, the RTL would leave less energy,
+    not more.
+    """
+    if remaining_wh >= need_wh + reserve_wh:
+        return False
+    if finish_wh <= return_wh:
+        return False
+    return remaining_wh - reserve_wh + tolerance_wh < finish_wh
+
+
+def flown_energy_wh(sortie: Sortie, last_reached: int, xy: XY, profile: FlightProfile,
+                    px4: Px4Profile = Px4Profile()) -> float:
+    """The plan's own count of the energy for flying `sortie` from arming to `xy`, a point past
+    waypoint `last_reached`: PX4's take-off (`takeoff_energy_wh`), then the planned path and
+    its corners at the plan's speed; no landing yet.
+
+    This, not the model integrated over the track, is what the battery's reading is compared
+    with: the comparison then also measures how much slower than planned the vehicle flies
+    (PX4 slows down for every turn of a boustrophedon), which is what the replanned remainder
+    and the return estimate, both counted on planned paths, need to know.
+    """
+    wps = sortie.waypoints
+    path = [wps[0].xy] + [w.xy for w in wps[1: last_reached + 1]] + [xy]
+    m = profile.energy
+    return (sortie_energy_wh(np.array(path, dtype=float), profile)
+            - vertical_energy_wh(m, profile.altitude_m) - vertical_energy_wh(m, -profile.altitude_m)
+            + takeoff_energy_wh(m, profile.altitude_m, px4))
 
 
 def scaled_model(model: EnergyModel, scale: float) -> EnergyModel:
@@ -263,14 +385,6 @@ def track_energy(acc: TrackEnergy, model: EnergyModel, t_s: float, xy: XY, alt_m
     return TrackEnergy(acc.modelled_wh + wh, acc.length_m + d_m, sample)
 
 
-def observed_scale(observed_wh: float | None, modelled_wh: float, prior: float) -> float:
-    """Observed / modelled consumption, or `prior` while too little has been flown to tell."""
-    if observed_wh is None or modelled_wh < MIN_MODELLED_WH:
-        return prior
-    lo, hi = ENERGY_SCALE_BOUNDS
-    return min(max(observed_wh / modelled_wh, lo), hi)
-
-
 def coverage_done(sortie: Sortie, last_reached: int) -> bool:
     """Whether only dock legs remain after waypoint `last_reached`."""
     return all(w.route_index is None and w.kind == "transit"
@@ -285,6 +399,25 @@ def last_full_swath(sortie: Sortie, last_reached: int) -> int | None:
         if a.swath is not None and a.swath == b.swath:
             best = b.swath
     return best
+
+
+def new_sweep_m(sortie: Sortie, last_reached: int, stop_xy: XY | None, overlap_m: float) -> float:
+    """Metres of swath this sortie swept that its remainder will not fly again.
+
+    Every sweep leg flown end to end counts whole; on the leg it was flying when it stopped
+    early (at `stop_xy`), what lies beyond `overlap_m` from the leg's start, since the
+    remainder resumes `overlap_m` before the stop (see `remainder_route`).
+    """
+    wps = sortie.waypoints
+    done = wps[: last_reached + 1]
+    total = sum(math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(done, done[1:])
+                if a.swath is not None and a.swath == b.swath)
+    if stop_xy is not None and 0 <= last_reached < len(wps) - 1:
+        a, b = wps[last_reached], wps[last_reached + 1]
+        if a.swath is not None and a.swath == b.swath:
+            start = _back_off(a.xy, b.xy, stop_xy, overlap_m)
+            total += math.hypot(start[0] - a.x_m, start[1] - a.y_m)
+    return total
 
 
 def remainder_route(route: Route, sortie: Sortie, last_reached: int, stop_xy: XY | None,
@@ -357,7 +490,7 @@ class FlyOptions:
     not_ready_timeout_s: float = 600.0  # wall seconds a vehicle may stay unready (no charge)
     sortie_time_factor: float = 3.0  # a sortie may take this × its planned vehicle time + 300 s
     arm_attempts: int = 3
-    arm_retry_s: float = 1.0  # wall seconds between arming attempts
+    retry_s: float = 1.0  # wall seconds between arming or mission upload attempts
 
 
 @dataclass(frozen=True)
@@ -439,6 +572,8 @@ class _SortieRun:
     pending_reached: list[int] = dataclasses.field(default_factory=list)  # not yet confirmed
     consumed_wh: float = 0.0  # what the battery counter says this sortie used
     prev_consumed_wh: float | None = None
+    lowest_battery: float | None = None  # the lowest battery_remaining seen while armed
+    last_modelled_wh: float = 0.0  # `flown_energy_wh` at the last position seen
     last_vehicle_time_s: float | None = None
 
 
@@ -459,12 +594,14 @@ class Flight:
         self.progress = progress
         self.frame = plan.yard.frame
         self.state: FlightState | None = None
-        self.rtl_return_alt_m = DEFAULT_RTL_RETURN_ALT_M
+        self.px4 = Px4Profile()
         self.mis_dist_1wp_m: float | None = None
         self._finder: PathFinder | None = None
         self._plan_index = {_xy_key(w.xy): k for k, w in enumerate(plan.route.waypoints)}
         self._warm = False
-        self._no_progress = 0
+        # The sorties in a row, up to the last one landed, that were cut short before covering
+        # any new swath: (number, why it was cut short, its final estimate).
+        self._fruitless: list[tuple[int, str | None, ConsumptionEstimate]] = []
         self._t0_wall = time.monotonic()
         self._t0_vehicle: float | None = None
 
@@ -482,7 +619,7 @@ class Flight:
             f"vehicle: {st.flight_mode}, {'armed' if st.armed else 'disarmed'}, battery "
             f"{_pct(st.battery_remaining)}, {self._distance_to_dock_m(st):.0f} m from the dock; "
             f"MIS_DIST_1WP {_num(self.mis_dist_1wp_m)} m, RTL_RETURN_ALT "
-            f"{self.rtl_return_alt_m:.0f} m")
+            f"{self.px4.return_alt_m:.0f} m")
         if self.options.dry_run:
             return await self._dry_run(from_sortie)
         self.state = self._load_or_start(from_sortie)
@@ -515,9 +652,19 @@ class Flight:
         fs.save_state(self.state_path, state)
 
     async def _read_params(self) -> None:
-        rtl = await self.vehicle.get_param_float("RTL_RETURN_ALT")
-        if rtl is not None and rtl > 0:
-            self.rtl_return_alt_m = rtl
+        """PX4's parameters that the return estimate and the mission fit depend on (PX4's
+        defaults where the vehicle does not have one)."""
+        names = ("RTL_RETURN_ALT", "MPC_LAND_SPEED", "MPC_LAND_ALT1", "MPC_TKO_SPEED",
+                 "COM_DISARM_LAND")
+        got = {n: await self.vehicle.get_param_float(n) for n in names}
+        known = {n: v for n, v in got.items() if v is not None and math.isfinite(v) and v >= 0}
+        base = Px4Profile()
+        self.px4 = dataclasses.replace(
+            base, return_alt_m=known.get("RTL_RETURN_ALT", base.return_alt_m),
+            land_speed_m_s=known.get("MPC_LAND_SPEED", 0.0) or base.land_speed_m_s,
+            slow_below_m=known.get("MPC_LAND_ALT1", base.slow_below_m),
+            takeoff_speed_m_s=known.get("MPC_TKO_SPEED", 0.0) or base.takeoff_speed_m_s,
+            disarm_s=LAND_DETECT_S + known.get("COM_DISARM_LAND", base.disarm_s - LAND_DETECT_S))
         self.mis_dist_1wp_m = await self.vehicle.get_param_float("MIS_DIST_1WP")
 
     # -- waiting -------------------------------------------------------------------------
@@ -616,7 +763,19 @@ class Flight:
         return items, map_items_to_waypoints(items, spec.sortie, self.frame)
 
     async def _upload_verified(self, items: Sequence[MissionItem]) -> None:
-        await self.vehicle.upload_mission(items)
+        for attempt in range(1, UPLOAD_ATTEMPTS + 1):
+            try:
+                await self.vehicle.upload_mission(items)
+                break
+            except UploadRejected:
+                raise
+            except VehicleError as exc:  # a timeout or a busy link: the transfer may go through
+                if attempt == UPLOAD_ATTEMPTS:
+                    raise
+                log.warning("mission upload failed (%s); attempt %d of %d", exc, attempt + 1,
+                            UPLOAD_ATTEMPTS)
+                self.flog.write("upload_retry", attempt=attempt, error=str(exc))
+                await asyncio.sleep(self.options.retry_s)
         stored = await self.vehicle.download_mission()
         why = mission_mismatch(items, stored)
         if why is not None:
@@ -664,7 +823,7 @@ class Flight:
                 if attempt == self.options.arm_attempts:
                     raise
                 log.warning("arming failed (%s); retrying", exc)
-                await asyncio.sleep(self.options.arm_retry_s)
+                await asyncio.sleep(self.options.retry_s)
 
     def _plan_waypoint(self, sortie: Sortie, j: int | None) -> int | None:
         """The index in the plan's route of the sortie's waypoint `j` (None: not a plan point)."""
@@ -761,6 +920,9 @@ class Flight:
             airborne = powered and max(s.relative_alt_m, prev_alt) > AIRBORNE_ALT_M
             run.track = track_energy(run.track, self.plan.energy, s.vehicle_time_s, xy,
                                      s.relative_alt_m, airborne)
+        b = st.battery_remaining
+        if powered and b is not None:
+            run.lowest_battery = b if run.lowest_battery is None else min(run.lowest_battery, b)
         c = st.battery_consumed_wh
         if c is not None:
             if run.prev_consumed_wh is not None:
@@ -853,31 +1015,37 @@ class Flight:
             return
         if st.battery_remaining is None or coverage_done(active.sortie.sortie, active.last_reached):
             return
-        scale = self._scale(run, st)
-        need_wh, remaining_wh, reserve_wh = self._energy_budget(st, xy, scale)
-        need_wh += self._lookahead_wh(run, scale)
+        scale = self._estimate(run, st).scale
+        return_wh, remaining_wh, reserve_wh = self._energy_budget(run, st, xy, scale)
+        need_wh = return_wh + self._lookahead_wh(run, scale)
         if remaining_wh >= need_wh + reserve_wh:
             return
-        # Returning now is due, unless finishing the sortie (whose path ends at the dock) is
-        # no dearer: then cutting it short a few metres before its end would gain nothing.
         finish_wh = self._finish_wh(active, st, xy, scale)
-        tolerance_wh = RESERVE_TOLERANCE * self.plan.battery.capacity_wh
-        if remaining_wh - reserve_wh + tolerance_wh >= finish_wh:
+        if not return_due(remaining_wh, need_wh, reserve_wh, finish_wh, return_wh,
+                          RESERVE_TOLERANCE * self.plan.battery.capacity_wh):
             return
         self.progress.note(f"sortie {active.sortie.number}: {remaining_wh:.1f} Wh left, "
                            f"{need_wh:.1f} Wh needed to return + {reserve_wh:.1f} Wh "
                            f"reserve (finishing the sortie: {finish_wh:.1f} Wh): returning early")
         await self._command_rtl(run, st, xy, "low_battery", need_wh, remaining_wh, finish_wh)
 
-    def _energy_budget(self, st: VehicleStatus, xy: XY, scale: float
+    def _energy_budget(self, run: _SortieRun, st: VehicleStatus, xy: XY, scale: float
                        ) -> tuple[float, float, float]:
+        """(the return's need, what the battery holds, what must stay in it), in Wh."""
         home = self._home_xy(st)
         model = scaled_model(self.plan.energy, scale)
         need = return_energy_wh(model, math.hypot(xy[0] - home[0], xy[1] - home[1]),
-                                st.relative_alt_m or 0.0, self.rtl_return_alt_m,
-                                self.plan.speed_m_s)
+                                st.relative_alt_m or 0.0, self.plan.speed_m_s,
+                                self.px4)
         capacity = self.plan.battery.capacity_wh
-        return need, (st.battery_remaining or 0.0) * capacity, self.plan.battery.reserve * capacity
+        return need, (st.battery_remaining or 0.0) * capacity, self._reserve(run) * capacity
+
+    def _reserve(self, run: _SortieRun) -> float:
+        """The fraction of the pack that must be left on landing: the plan's reserve, and
+        `PERCENT_ONLY_MARGIN` more while the battery reports no energy counter. The same for
+        the RTL decision and the replan, so that a replanned sortie is not cut short."""
+        no_counter = run.prev_consumed_wh is None
+        return min(self.plan.battery.reserve + (PERCENT_ONLY_MARGIN if no_counter else 0.0), 0.9)
 
     def _lookahead_wh(self, run: _SortieRun, scale: float) -> float:
         """Energy spent until the next look at the telemetry, so the check is not late."""
@@ -891,24 +1059,61 @@ class Flight:
         rest = [xy] + [w.xy for w in active.sortie.waypoints[active.last_reached + 1:]]
         profile = FlightProfile(model, self.plan.speed_m_s, max(st.relative_alt_m or 0.0, 0.1),
                                 self.plan.corner_s)
-        # The planner's sortie energy with the take-off climb taken out: we are up already.
+        # The planner's sortie energy with the take-off climb taken out (we are up already)
+        # and PX4's landing for its descent, as the return estimate counts it.
         return sortie_energy_wh(np.array(rest, dtype=float), profile) - \
-            vertical_energy_wh(model, profile.altitude_m)
+            vertical_energy_wh(model, profile.altitude_m) - \
+            vertical_energy_wh(model, -profile.altitude_m) + \
+            landing_energy_wh(model, profile.altitude_m, self.px4)
 
     def _observed_wh(self, run: _SortieRun, st: VehicleStatus) -> float | None:
         """Energy the battery reports spent on this sortie (counter, else its percentage)."""
         assert self.state is not None and self.state.active is not None
-        if run.prev_consumed_wh is not None:
-            return run.consumed_wh
-        active = self.state.active
-        if st.battery_remaining is not None and active.start_battery is not None:
-            return (active.start_battery - st.battery_remaining) * self.plan.battery.capacity_wh
-        return None
+        lowest = run.lowest_battery if run.lowest_battery is not None else st.battery_remaining
+        return cons.observed_energy_wh(
+            self.plan.battery.capacity_wh, self.state.active.start_battery, lowest,
+            run.consumed_wh if run.prev_consumed_wh is not None else None)
 
-    def _scale(self, run: _SortieRun, st: VehicleStatus) -> float:
+    def _prior(self) -> ConsumptionPrior:
+        """What the flight state believes about the consumption before the active sortie."""
         assert self.state is not None
-        return observed_scale(self._observed_wh(run, st), run.track.modelled_wh,
-                              self.state.energy_scale)
+        return cons.saved_prior(self.state.energy_scale, self.state.energy_scale_weight_wh,
+                                self.plan.battery.capacity_wh)
+
+    def _estimate(self, run: _SortieRun, st: VehicleStatus, landed: bool = False
+                  ) -> ConsumptionEstimate:
+        """The consumption estimate now: the one function for the RTL decision and the replan."""
+        return cons.estimate(self._prior(), self._observed_wh(run, st),
+                             self._modelled_wh(run, st, landed))
+
+    def _modelled_wh(self, run: _SortieRun, st: VehicleStatus, landed: bool) -> float:
+        """What the plan's model says the sortie has spent so far (`flown_energy_wh`): nothing
+        before arming; up to the vehicle, or to where it was sent home (the way home counted
+        as PX4's RTL once it has landed); the whole sortie once it has landed complete."""
+        assert self.state is not None and self.state.active is not None
+        active = self.state.active
+        sortie = active.sortie.sortie
+        profile = FlightProfile(self.plan.energy, self.plan.speed_m_s, self.plan.altitude_m,
+                                self.plan.corner_s)
+        if landed and run.stop_xy is None and coverage_done(sortie, active.last_reached):
+            return (sortie_energy_wh(np.array([w.xy for w in sortie.waypoints]), profile)
+                    + sortie_overhead_wh(self.plan.energy, self.plan.altitude_m, self.px4))
+        if not run.airborne:
+            return 0.0
+        if run.stop_xy is None:
+            if not st.has_position:
+                return run.last_modelled_wh
+            run.last_modelled_wh = flown_energy_wh(sortie, active.last_reached,
+                                                   self._xy(st.lat_deg, st.lon_deg), profile,
+                                                   self.px4)
+            return run.last_modelled_wh
+        to_stop = flown_energy_wh(sortie, active.last_reached, run.stop_xy, profile, self.px4)
+        if not landed:
+            return to_stop
+        home = self._home_xy(st)
+        return to_stop + return_energy_wh(
+            self.plan.energy, math.hypot(run.stop_xy[0] - home[0], run.stop_xy[1] - home[1]),
+            self.plan.altitude_m, self.plan.speed_m_s, self.px4)
 
     async def _command_rtl(self, run: _SortieRun, st: VehicleStatus, xy: XY | None, reason: str,
                            need_wh: float | None = None, remaining_wh: float | None = None,
@@ -930,9 +1135,8 @@ class Flight:
                                                           if active.last_reached >= 0 else None),
                         last_full_swath=last_full_swath(active.sortie.sortie, active.last_reached),
                         need_wh=_r(need_wh), remaining_wh=_r(remaining_wh),
-                        finish_wh=_r(finish_wh),
-                        energy_scale=round(self._scale(run, st), 3), lat=st.lat_deg,
-                        lon=st.lon_deg, vehicle_time_s=st.vehicle_time_s)
+                        finish_wh=_r(finish_wh), **_estimate_fields(self._estimate(run, st)),
+                        lat=st.lat_deg, lon=st.lon_deg, vehicle_time_s=st.vehicle_time_s)
 
     def _show(self, run: _SortieRun, st: VehicleStatus, xy: XY | None) -> None:
         assert self.state is not None and self.state.active is not None
@@ -958,57 +1162,116 @@ class Flight:
         assert self.state is not None and self.state.active is not None
         active = self.state.active
         sortie = active.sortie.sortie
-        used = self._observed_wh(run, st) or 0.0
-        scale = self._scale(run, st)
-        if run.track.modelled_wh >= MIN_MODELLED_WH:
-            self.state = fs.set_energy_scale(self.state, scale)
+        est = self._estimate(run, st, landed=True)  # what the RTL decision saw, landed
+        used = est.observed_wh or 0.0
+        prior = cons.next_prior(est, self.plan.battery.capacity_wh)
+        self.state = fs.set_energy_scale(self.state, prior.scale, prior.weight_wh)
         done = coverage_done(sortie, active.last_reached)
         replanned = None
         if not done:
-            replanned = self._replan(active, run, scale)
-        progressed = active.last_reached >= 0 and any(
-            w.route_index is not None for w in sortie.waypoints[: active.last_reached + 1])
-        self._no_progress = 0 if (done or progressed) else self._no_progress + 1
+            replanned = self._replan(active, run, est)
+        swept_m = new_sweep_m(sortie, active.last_reached, run.stop_xy, self.plan.overlap_m)
+        fruitless = not done and swept_m < MIN_PROGRESS_M
+        self._fruitless = self._fruitless + [(active.sortie.number, active.rtl_reason, est)] \
+            if fruitless else []
         self._save(fs.finish_sortie(self.state, used, run.track.length_m, replanned))
         self.flog.write("landing", sortie=active.sortie.number, complete=done,
                         energy_used_wh=_r(used), energy_planned_wh=_r(sortie.energy_wh),
-                        energy_modelled_wh=_r(run.track.modelled_wh),
-                        energy_scale=round(scale, 3),
+                        **_estimate_fields(est), energy_track_wh=_r(run.track.modelled_wh),
+                        new_sweep_m=round(swept_m, 1),
                         length_m=round(run.track.length_m, 1), battery=st.battery_remaining,
                         vehicle_time_s=st.vehicle_time_s)
         self.progress.note(f"sortie {active.sortie.number} landed: "
                            f"{'complete' if done else 'cut short'}, {used:.1f} Wh used "
                            f"(planned {sortie.energy_wh:.1f}), battery "
-                           f"{_pct(st.battery_remaining)}")
-        if self._no_progress >= 2:
-            raise VehicleError(f"two sorties in a row made no progress (last: "
-                               f"{active.sortie.number}); check the vehicle")
+                           f"{_pct(st.battery_remaining)}, energy ×{est.scale:.2f}")
+        if len(self._fruitless) >= 2:
+            raise self._no_progress_error()
 
-    def _replan(self, active: fs.ActiveSortie, run: _SortieRun, scale: float
+    def _no_progress_error(self) -> PlannerError:
+        """Two sorties in a row were cut short before covering any new swath: why."""
+        (a, why_a, est_a), (b, why_b, est_b) = self._fruitless[-2:]
+        if why_a == why_b == "low_battery":
+            return ConsumptionUnstable(
+                f"the consumption estimate is unstable: sorties {a} and {b} were both sent home "
+                f"for low battery before covering any new swath, although they were planned to "
+                f"fit (estimate ×{est_a.prior.scale:.2f} → ×{est_a.scale:.2f} in sortie {a}, "
+                f"×{est_b.prior.scale:.2f} → ×{est_b.scale:.2f} in sortie {b}); the battery "
+                f"readings do not follow the plan's energy model: check the battery telemetry "
+                f"and the pack")
+        return VehicleError(f"two sorties in a row made no progress (sorties {a} and {b}, cut "
+                            f"short by: {why_a or 'unknown'}, {why_b or 'unknown'}); check the "
+                            f"vehicle")
+
+    def _replan(self, active: fs.ActiveSortie, run: _SortieRun, est: ConsumptionEstimate
                 ) -> tuple[Route, tuple[Sortie, ...]] | None:
         assert self.state is not None
         rest = remainder_route(Route(self.state.route), active.sortie.sortie,
                                active.last_reached, run.stop_xy, self.plan.overlap_m)
         if rest is None:
             return None
-        model = scaled_model(self.plan.energy, max(scale, 1.0))
+        scale = max(est.scale, 1.0)  # never plan on a vehicle frugaler than its model
+        model = scaled_model(self.plan.energy, scale)
         plan = self.plan
         if self._finder is None:
             self._finder = PathFinder(plan.flyable_area)
+        reserve = self._reserve(run)
+        capacity_wh = self._split_capacity_wh(model, reserve)
         try:
             sorties = split_route(rest, plan.yard.dock_xy, plan.flyable_area, model,
-                                  plan.battery.capacity_wh, plan.battery.reserve, plan.speed_m_s,
+                                  capacity_wh, reserve, plan.speed_m_s,
                                   plan.altitude_m, plan.overlap_m, corner_s=plan.corner_s,
                                   finder=self._finder)
         except InfeasiblePlan as exc:
-            raise InfeasiblePlan(f"cannot replan the remainder with the observed consumption "
-                                 f"(×{scale:.2f} the model): {exc}") from exc
-        self.flog.write("replan", sorties=len(sorties), energy_scale=round(scale, 3),
+            raise self._pack_too_small(rest, model, scale, reserve, exc) from exc
+        self.flog.write("replan", sorties=len(sorties), **_estimate_fields(est),
+                        split_scale=round(scale, 3),
                         from_waypoint=rest.waypoints[0].route_index,
                         from_xy=[round(v, 2) for v in rest.waypoints[0].xy])
         self.progress.note(f"replanned the remainder ({len(rest)} waypoints) into "
                            f"{_n(len(sorties), 'sortie')}, energy ×{scale:.2f}")
         return route_of(sorties), tuple(sorties)
+
+    def _split_capacity_wh(self, model: EnergyModel, reserve: float) -> float:
+        """The pack as the planner's splitter must see it for `reserve` to be left on landing:
+        less what PX4's take-off and landing cost beyond the splitter's climb and descent."""
+        overhead_wh = sortie_overhead_wh(model, self.plan.altitude_m, self.px4)
+        return max(self.plan.battery.capacity_wh - overhead_wh / (1.0 - reserve), 1e-6)
+
+    def _pack_too_small(self, rest: Route, model: EnergyModel, scale: float, reserve: float,
+                        why: InfeasiblePlan) -> PackTooSmall:
+        """The error for a remainder with a swath that a full charge cannot reach and sweep."""
+        plan = self.plan
+        dock = plan.yard.dock_xy
+
+        def split(route: Route, capacity_wh: float, reserve: float) -> list[Sortie]:
+            return split_route(route, dock, plan.flyable_area, model, capacity_wh, reserve,
+                               plan.speed_m_s, plan.altitude_m, plan.overlap_m,
+                               corner_s=plan.corner_s, finder=self._finder)
+
+        for k, swath in enumerate(_swath_runs(rest)):
+            try:
+                split(swath, self._split_capacity_wh(model, reserve), reserve)
+                continue
+            except InfeasiblePlan:
+                pass
+            # The splitter's own count of dock → that swath → dock, on an unlimited pack,
+            # with PX4's take-off and landing.
+            need_wh = split(swath, math.inf, 0.0)[0].energy_wh + \
+                sortie_overhead_wh(model, plan.altitude_m, self.px4)
+            start = swath.waypoints[0]
+            which = "the first swath left" if k == 0 else f"swath {start.swath}"
+            return PackTooSmall(
+                f"this pack cannot fly the rest of the plan: at the observed consumption "
+                f"(×{scale:.2f} the energy model) {which} ({swath.length_m:.0f} m, "
+                f"{math.hypot(start.x_m - dock[0], start.y_m - dock[1]):.0f} m from the dock) "
+                f"needs {need_wh:.2f} Wh with the way there and back, and a full "
+                f"{plan.battery.capacity_wh:g} Wh charge less the {reserve:.0%} "
+                f"reserve gives {plan.battery.capacity_wh * (1 - reserve):.2f} Wh: not even "
+                f"{plan.overlap_m + MIN_PROGRESS_M:.1f} m of it fits; plan again for a bigger "
+                f"pack")
+        return PackTooSmall(f"this pack cannot fly the rest of the plan at the observed "
+                            f"consumption (×{scale:.2f} the energy model): {why}")
 
     # -- resume --------------------------------------------------------------------------
 
@@ -1029,10 +1292,8 @@ class Flight:
             # What was spent before the restart is known only from the percentage.
             run.consumed_wh = max(active.start_battery - st.battery_remaining, 0.0) * \
                 self.plan.battery.capacity_wh
-            # The flight before the restart was not watched: model it at the known scale, so
-            # the observed/modelled ratio is not skewed by energy spent out of sight.
-            run.track = TrackEnergy(modelled_wh=run.consumed_wh / self.state.energy_scale,
-                                    length_m=_path_m(spec.sortie, active.last_reached))
+            # The track before the restart was not watched; its planned length stands in.
+            run.track = TrackEnergy(length_m=_path_m(spec.sortie, active.last_reached))
         self.vehicle.take_track()
         airborne = st.armed or st.in_air
         self.progress.note(f"resuming sortie {spec.number}: vehicle "
@@ -1118,6 +1379,22 @@ def _path_m(sortie: Sortie, last_reached: int) -> float:
     return sum(math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(wps, wps[1:]))
 
 
+def _swath_runs(route: Route) -> list[Route]:
+    """The route's sweep waypoints, one route per run of consecutive waypoints of one swath."""
+    runs: list[list[Waypoint]] = []
+    prev: Waypoint | None = None
+    for w in route.waypoints:
+        if w.swath is None:
+            prev = None
+            continue
+        if prev is not None and prev.swath == w.swath:
+            runs[-1].append(w)
+        else:
+            runs.append([w])
+        prev = w
+    return [Route(tuple(r)) for r in runs]
+
+
 def _seq_of(seq_map: Sequence[int | None], waypoint_index: int) -> int:
     """The mission seq of the sortie's waypoint `waypoint_index` (-1 if none reached)."""
     if waypoint_index < 0:
@@ -1146,6 +1423,14 @@ def _num(value: float | None) -> str:
 
 def _r(value: float | None) -> float | None:
     return round(value, 3) if value is not None else None
+
+
+def _estimate_fields(est: ConsumptionEstimate) -> dict[str, float | None]:
+    """The consumption estimate as the flight log's `rtl`, `landing` and `replan` carry it."""
+    return {"energy_scale": round(est.scale, 3), "energy_scale_weight_wh": _r(est.weight_wh),
+            "energy_scale_prior": round(est.prior.scale, 3),
+            "energy_scale_prior_weight_wh": _r(est.prior.weight_wh),
+            "energy_observed_wh": _r(est.observed_wh), "energy_modelled_wh": _r(est.modelled_wh)}
 
 
 def plan_fingerprint(plan_path: Path) -> str:

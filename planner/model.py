@@ -20,15 +20,34 @@ from planner.frame import LocalFrame
 XY = tuple[float, float]
 Area = Polygon | MultiPolygon
 WaypointKind = Literal["transit", "sweep"]
+FeatureRole = Literal["yard", "obstacle", "dock", "ignored"]
+
+
+@dataclass(frozen=True)
+class FeatureUse:
+    """What the loader took one input feature as (one per feature, in file order).
+
+    `label` places it in the file ("feature 3", "feature 0 part 1", "the geometry");
+    `name` is its `properties.name` as given (a string or None: escape it before printing,
+    see `planner.geojson_io.describe_feature`); `taken_as` is its use and `detail` says why,
+    in plain words ('role "no-fly", clipped to the yard', 'a LineString: ...').
+    """
+
+    label: str
+    name: str | None
+    taken_as: FeatureRole
+    detail: str
 
 
 @dataclass(frozen=True)
 class Yard:
     """A yard as loaded from GeoJSON (see `planner.geojson_io`).
 
-    `boundary` is the outer outline with no holes; `obstacles` are the interior rings and
-    `no-fly` features, clipped to the boundary; `free_area` is boundary minus obstacles
-    (no safety margin: the planner shrinks it by `margin_m` to get the flyable area).
+    `boundary` is the outer outline with no holes; `obstacles` are the interior rings, the
+    `no-fly` features and the polygons without a role that lie within the yard, clipped to
+    the boundary; `free_area` is boundary minus obstacles (no safety margin: the planner
+    shrinks it by `margin_m` to get the flyable area). `features` says what each input
+    feature was taken as (empty for a yard read back from plan.json).
     """
 
     name: str
@@ -38,6 +57,7 @@ class Yard:
     free_area: Area
     dock_xy: XY
     dock_given: bool
+    features: tuple[FeatureUse, ...] = ()
 
     @property
     def area_m2(self) -> float:

@@ -1,7 +1,7 @@
 """plan.json: the planner's output and the contract with the flight executor and scanner.
 
-Format ``yardscan.plan/1``, described by docs/plan.schema.json. Coordinates are WGS84
-degrees; the local frame is rebuilt from ``frame_origin``. Key fields:
+Format ``yardscan.plan/1``, described by planner/plan.schema.json (package data). Coordinates
+are WGS84 degrees; the local frame is rebuilt from ``frame_origin``. Key fields:
 
 * ``route`` — the full sweep as flown (sorties' route parts concatenated, cut and resume
   points included); ``sorties[i].waypoints[j].route_index`` points into it (null on dock legs),
@@ -18,8 +18,8 @@ degrees; the local frame is rebuilt from ``frame_origin``. Key fields:
 from __future__ import annotations
 
 import functools
+import importlib.resources
 import json
-import logging
 import os
 from dataclasses import asdict, fields
 from pathlib import Path
@@ -36,11 +36,10 @@ from planner.frame import LocalFrame
 from planner.mission import MISSION_SEQ_OFFSET
 from planner.model import Battery, Plan, Route, Sortie, TagSpec, Waypoint, Yard, area_parts
 
-log = logging.getLogger(__name__)
-
 SCHEMA_ID = "yardscan.plan/1"
 PLAN_FILE = "plan.json"
-SCHEMA_PATH = Path(__file__).resolve().parent.parent / "docs" / "plan.schema.json"
+# Package data, so an installed wheel checks plans as a source checkout does.
+SCHEMA_RESOURCE = importlib.resources.files("planner").joinpath("plan.schema.json")
 
 
 # --------------------------------------------------------------------------- writing
@@ -131,7 +130,8 @@ def write_plan(outdir: str | os.PathLike[str], plan: Plan) -> Path:
 
 
 def load_schema() -> dict[str, Any]:
-    return json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
+    """The plan's JSON Schema (draft 2020-12), as shipped with the package."""
+    return json.loads(SCHEMA_RESOURCE.read_text(encoding="utf-8"))
 
 
 def read_plan(path: str | os.PathLike[str]) -> Plan:
@@ -156,17 +156,16 @@ def plan_from_dict(doc: Any) -> Plan:
 
 
 def validate_plan_dict(doc: Any) -> None:
-    """Check `doc` against docs/plan.schema.json. Raises `PlanFileError` naming the first problem.
+    """Check `doc` against planner/plan.schema.json. Raises `PlanFileError` naming the first problem.
 
-    The full schema check needs `jsonschema` and the schema file (both present in a source
-    checkout with the test extra); without them only the schema id is checked here and
-    structural errors surface from `plan_from_dict` as PlanFileError all the same.
+    The check is always on: `jsonschema` is a dependency of `yardscan[plan]` and the schema is
+    package data. (`plan_from_dict` still turns structural errors into PlanFileError on its own.)
     """
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA_ID:
         found = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
         raise PlanFileError(f"not a {SCHEMA_ID} plan (schema: {found!r})")
     validator = _validator()
-    if validator is None:
+    if validator is None:  # only where a test takes the check away
         return
     import jsonschema
 
@@ -178,16 +177,9 @@ def validate_plan_dict(doc: Any) -> None:
 
 @functools.cache
 def _validator() -> Any:
-    try:
-        import jsonschema
-    except ImportError:
-        log.warning("jsonschema is not installed: plan.json is read without a full schema check")
-        return None
-    try:
-        return jsonschema.Draft202012Validator(load_schema())
-    except OSError:
-        log.warning("%s not found: plan.json is read without a full schema check", SCHEMA_PATH)
-        return None
+    import jsonschema  # on the first read, not at every start of `yard-plan`
+
+    return jsonschema.Draft202012Validator(load_schema())
 
 
 def _plan_from_dict(d: dict[str, Any]) -> Plan:

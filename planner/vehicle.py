@@ -1,10 +1,13 @@
 """The vehicle link: the only module in `planner` that imports mavsdk.
 
-`connect_vehicle(url, timeout_s)` opens a MAVSDK 4 (asyncio) ground-station instance, waits for
-the first autopilot and yields a `MavsdkVehicle`. Telemetry streams are folded into one plain,
-immutable `VehicleStatus` snapshot; MISSION_ITEM_REACHED sequence numbers are queued raw (with
-PX4's once-a-second repeats — `planner.fly` de-duplicates them). Commands are thin wrappers with a
-timeout around each call that turn MAVSDK failures into `planner.errors.VehicleError`s.
+`connect_vehicle(url, timeout_s, sysid=None)` opens a MAVSDK 4 (asyncio) ground-station
+instance, locks onto one autopilot — the one with MAVLink system id `sysid`, else the first
+autopilot heard — and yields a `MavsdkVehicle`. Every other system heard on the link (a second
+drone, a GCS, a spoofer) gets one warning per system id and is otherwise ignored. Telemetry
+streams are folded into one plain, immutable `VehicleStatus` snapshot; MISSION_ITEM_REACHED
+sequence numbers are queued raw (with PX4's once-a-second repeats — `planner.fly` de-duplicates
+them). Commands are thin wrappers with a timeout around each call that turn MAVSDK failures into
+`planner.errors.VehicleError`s.
 
 `Vehicle` is the Protocol the executor depends on, so `planner.fly` can be tested with a fake.
 
@@ -13,6 +16,12 @@ Why raw MAVLink for some streams: MISSION_ITEM_REACHED, MISSION_CURRENT (with PX
 by the MAVLink spec) and GLOBAL_POSITION_INT (position together with `time_boot_ms`, the
 vehicle's clock, which runs faster than the wall clock under a SITL speed factor) are read
 through `MavlinkDirectAsync`.
+
+Other systems' telemetry: MAVSDK 4.1 keeps one `System` per MAVLink system id, and every plugin
+built on ours (telemetry, mission_raw, action, param, mavlink_direct) only sees messages from that
+system id. The raw streams are filtered by `MavlinkMessage.system_id` once more anyway (it is a
+header field of the message; the fields JSON does not carry it), so a change in MAVSDK cannot let
+another sender's position or MISSION_ITEM_REACHED into `VehicleStatus` or the track.
 """
 
 from __future__ import annotations
@@ -51,6 +60,7 @@ COMMAND_TIMEOUT_S = 15.0
 TRANSFER_TIMEOUT_S = 30.0
 REACHED_QUEUE_LEN = 1024
 TRACK_QUEUE_LEN = 8192
+SYSTEMS_POLL_S = 1.0  # how often the list of systems MAVSDK has heard is looked at again
 
 # MAVLink MISSION_STATE (MISSION_CURRENT.mission_state), sent by PX4 ≥ 1.14.
 MISSION_STATE_COMPLETE = 5
@@ -157,8 +167,11 @@ def from_raw_item(raw: Any) -> MissionItem:
 class MavsdkVehicle:
     """A connected PX4 vehicle. Create it with `connect_vehicle`; it is valid inside that block."""
 
-    def __init__(self, system: Any) -> None:
+    def __init__(self, system: Any, system_id: int, systems: _Systems | None = None) -> None:
         self._system = system
+        self.system_id = system_id
+        self._systems = systems
+        self.foreign_dropped = 0  # raw messages from another system id, dropped
         self._telemetry = TelemetryAsync(system)
         self._mission = MissionRawAsync(system)
         self._action = ActionAsync(system)
@@ -168,6 +181,11 @@ class MavsdkVehicle:
         self._reached: deque[int] = deque(maxlen=REACHED_QUEUE_LEN)
         self._track: deque[TrackSample] = deque(maxlen=TRACK_QUEUE_LEN)
         self._changed = asyncio.Event()
+
+    @property
+    def other_system_ids(self) -> list[int]:
+        """MAVLink system ids heard on the link besides ours (ignored), in the order heard."""
+        return list(self._systems.others) if self._systems is not None else []
 
     # -- telemetry -------------------------------------------------------------------------
 
@@ -242,6 +260,13 @@ class MavsdkVehicle:
 
     async def _follow_raw(self, name: str, handler: Callable[[dict[str, Any]], None]) -> None:
         async for message in self._direct.subscribe_message(name):
+            if message.system_id != self.system_id:
+                # MAVSDK 4.1 already delivers only our system's messages here; a safeguard.
+                if not self.foreign_dropped:
+                    log.warning("dropped %s from MAVLink system %d (flying system %d)",
+                                name, message.system_id, self.system_id)
+                self.foreign_dropped += 1
+                continue
             try:
                 fields = json.loads(message.fields_json)
             except ValueError:
@@ -349,12 +374,16 @@ class MavsdkVehicle:
 
 
 @contextlib.asynccontextmanager
-async def connect_vehicle(url: str, timeout_s: float) -> AsyncIterator[MavsdkVehicle]:
-    """Connect to the first autopilot on `url` within `timeout_s`, and follow its telemetry.
+async def connect_vehicle(url: str, timeout_s: float,
+                          sysid: int | None = None) -> AsyncIterator[MavsdkVehicle]:
+    """Connect to one autopilot on `url` within `timeout_s`, and follow its telemetry.
 
-    Raises `VehicleUnreachable` if no autopilot shows up in time. MAVSDK keeps the system
-    across link losses and resumes its streams when heartbeats come back, so one connection
-    lasts the whole flight.
+    With `sysid`, the autopilot with that MAVLink system id; without, MAVSDK's first autopilot
+    (the first system whose heartbeat says it is an autopilot; GCS and other components are
+    skipped). Raises `VehicleUnreachable` if it does not show up in time. Other systems heard on
+    the link are logged (one warning per system id) and counted, never flown. MAVSDK keeps the
+    system across link losses and resumes its streams when heartbeats come back, so one
+    connection lasts the whole flight.
     """
     # MAVSDK prints to stdout by default, which would mix with the CLI's summary.
     mavsdk_logging.log_subscribe(_route_mavsdk_log)
@@ -365,27 +394,134 @@ async def connect_vehicle(url: str, timeout_s: float) -> AsyncIterator[MavsdkVeh
                 await mavsdk.add_any_connection(url)
         except (MavsdkError, TimeoutError) as exc:
             raise VehicleUnreachable(f"cannot open {url}: {exc}") from exc
-        system = await mavsdk.first_autopilot(timeout_s=timeout_s)
-        if system is None:
-            raise VehicleUnreachable(f"no autopilot answered on {url} within {timeout_s:g} s")
-        autopilot = await system.autopilot_type()
-        if autopilot != Autopilot.PX4:
-            # The executor relies on PX4's modes, MIS_DIST_1WP and RTL; say so, but try.
-            log.warning("the autopilot on %s reports itself as %s, not PX4", url, autopilot.name)
-        vehicle = MavsdkVehicle(system)
+        systems = _Systems(mavsdk, url, sysid)
         try:
             async with asyncio.TaskGroup() as tg:
-                pump = tg.create_task(vehicle.pump())
+                listener = tg.create_task(systems.listen())
                 try:
-                    yield vehicle
+                    system, system_id = await systems.lock(timeout_s)
+                    autopilot = await _connect_call(
+                        system.autopilot_type(), f"system {system_id} on {url}: no autopilot "
+                        f"type within {COMMAND_TIMEOUT_S:.0f} s")
+                    if autopilot != Autopilot.PX4:
+                        # The executor relies on PX4's modes, MIS_DIST_1WP and RTL; say so, but try.
+                        log.warning("the autopilot on %s reports itself as %s, not PX4", url,
+                                    autopilot.name)
+                    vehicle = MavsdkVehicle(system, system_id, systems)
+                    pump = tg.create_task(vehicle.pump())
+                    watch = tg.create_task(systems.follow())
+                    try:
+                        yield vehicle
+                    finally:
+                        pump.cancel()
+                        watch.cancel()
                 finally:
-                    pump.cancel()
+                    listener.cancel()
         except BaseExceptionGroup as group:
             # A TaskGroup wraps the body's own exception; callers expect it bare.
             leaves = _leaves(group)
             if len(leaves) == 1:
                 raise leaves[0] from None
             raise
+
+
+async def _connect_call(call: Any, what: str) -> Any:
+    """Await one MAVSDK call made while connecting, within COMMAND_TIMEOUT_S."""
+    try:
+        async with asyncio.timeout(COMMAND_TIMEOUT_S):
+            return await call
+    except TimeoutError as exc:
+        raise VehicleUnreachable(what) from exc
+    except MavsdkError as exc:
+        raise VehicleUnreachable(f"{what}: {exc}") from exc
+
+
+class _Systems:
+    """The MAVLink systems MAVSDK has heard on one connection: picks ours, warns about the rest.
+
+    MAVSDK makes a `System` for every system id it hears a message from (except QGroundControl's
+    usual 255/190, which it drops), but `on_new_system` fires only once a system's heartbeats
+    make it connected — so the list is also polled every SYSTEMS_POLL_S.
+    """
+
+    def __init__(self, mavsdk: Mavsdk, url: str, sysid: int | None) -> None:
+        self._mavsdk = mavsdk
+        self._url = url
+        self._sysid = sysid  # asked for with --sysid
+        self.own_id: int | None = sysid
+        self.others: dict[int, None] = {}  # ordered set: system ids warned about
+        self._new = asyncio.Event()
+
+    async def listen(self) -> None:
+        async for _ in self._mavsdk.on_new_system():
+            self._new.set()
+
+    async def lock(self, timeout_s: float) -> tuple[Any, int]:
+        """Our system and its id: the `sysid` one, else MAVSDK's first autopilot."""
+        if self._sysid is None:
+            # first_autopilot has its own timeout; the outer one only guards against a hang.
+            try:
+                async with asyncio.timeout(timeout_s + COMMAND_TIMEOUT_S):
+                    system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+            except TimeoutError:
+                system = None
+            if system is None:
+                raise VehicleUnreachable(
+                    f"no autopilot answered on {self._url} within {timeout_s:g} s")
+            self.own_id = await _connect_call(
+                system.get_system_id(), f"no system id from the autopilot on {self._url}")
+            log.info("flying system %d, the first autopilot heard on %s", self.own_id, self._url)
+            return system, self.own_id
+        try:
+            async with asyncio.timeout(timeout_s):
+                while True:
+                    self._new.clear()
+                    found = await self._scan()
+                    system = found.get(self._sysid)
+                    if system is not None and await system.has_autopilot() \
+                            and await system.is_connected():
+                        log.info("flying system %d on %s", self._sysid, self._url)
+                        return system, self._sysid
+                    await self._wait_new(SYSTEMS_POLL_S)
+        except TimeoutError:
+            heard = f" (heard: system {', '.join(map(str, self.others))})" if self.others else ""
+            raise VehicleUnreachable(f"no autopilot with system id {self._sysid} answered on "
+                                     f"{self._url} within {timeout_s:g} s{heard}") from None
+
+    async def follow(self) -> None:
+        """Warn about systems that show up later, until cancelled."""
+        while True:
+            self._new.clear()
+            try:
+                await self._scan()
+            except VehicleError as exc:
+                log.debug("listing the systems: %s", exc)
+            await self._wait_new(SYSTEMS_POLL_S)
+
+    async def _scan(self) -> dict[int, Any]:
+        """Every system heard so far by id; one warning for each new one that is not ours."""
+        listed = await _connect_call(self._mavsdk.get_systems(),
+                                     f"MAVSDK did not list the systems on {self._url}")
+        found: dict[int, Any] = {}
+        for system in listed:
+            found[int(await system.get_system_id())] = system
+        for sid, system in found.items():
+            if self.own_id is None or sid == self.own_id or sid in self.others:
+                continue
+            self.others[sid] = None
+            kind = "an autopilot" if await system.has_autopilot() else "not an autopilot"
+            if not await system.is_connected():
+                kind += ", no heartbeat"
+            flown = f"only system {self.own_id} is flown" if self._sysid is not None else \
+                f"flying system {self.own_id}, the first autopilot heard (--sysid picks another)"
+            log.warning("another MAVLink system on %s: system %d (%s), ignored; %s",
+                        self._url, sid, kind, flown)
+        return found
+
+    async def _wait_new(self, timeout_s: float) -> None:
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                await self._new.wait()
 
 
 def _route_mavsdk_log(level: Any, message: str, file: str | None, line: int) -> bool:

@@ -17,7 +17,9 @@ from typing import Any
 from scanner.errors import BadParameter
 
 
-DEFAULT_MAVLINK = "udpin://0.0.0.0:14550"
+# Loopback only: listening on every interface (udpin://0.0.0.0:14550) lets any host on the network
+# send telemetry, so it must be asked for.
+DEFAULT_MAVLINK = "udpin://127.0.0.1:14550"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -28,7 +30,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--source", required=True, metavar="SRC",
                    help="video file, stream URL (http://, rtsp://, udp://), /dev/videoN or N, or a folder of images")
     p.add_argument("--mavlink", default=DEFAULT_MAVLINK, metavar="URL",
-                   help=f"telemetry link (default {DEFAULT_MAVLINK}); 'none' to scan without telemetry")
+                   help=f"telemetry link (default {DEFAULT_MAVLINK}, this machine only; an empty host is "
+                        "127.0.0.1 too, so pass udpin://0.0.0.0:14550 to listen on every interface); "
+                        "'none' to scan without telemetry")
+    p.add_argument("--sysid", type=int, default=None, metavar="N",
+                   help="follow only the autopilot of MAVLink system N (1-255); default: the first sender "
+                        "whose HEARTBEAT is an autopilot's. Every other sender is ignored and counted")
+    p.add_argument("--compid", type=int, default=None, metavar="N",
+                   help="and only its component N (1-255; default: the component of its first autopilot HEARTBEAT)")
     p.add_argument("--out", type=Path, default=Path("twin.json"), help="the twin, written atomically (default twin.json)")
     p.add_argument("--snapshot-s", type=float, default=5.0, help="seconds between twin snapshots (default 5)")
     p.add_argument("--flight-log", type=Path, default=None, metavar="PATH",
@@ -87,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
     latency_s, estimate_latency = parse_latency(args.latency_ms)
     if args.max_yaw_rate_deg_s < 0:
         raise BadParameter("--max-yaw-rate-deg-s must be >= 0")
+    for option, value in (("--sysid", args.sysid), ("--compid", args.compid)):
+        if value is not None and not 1 <= value <= 255:
+            raise BadParameter(f"{option} must lie in 1..255, got {value}")
     import cv2
 
     # The daemon's stages already run on their own threads (frame reader, core); OpenCV's pool
@@ -105,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
                           flush_timeout_s=args.flush_timeout_s, flight_log=args.flight_log,
                           max_frames=args.max_frames, source_uri=source.description,
                           video_latency_s=latency_s, estimate_latency=estimate_latency,
-                          max_yaw_rate_deg_s=args.max_yaw_rate_deg_s or None)
+                          max_yaw_rate_deg_s=args.max_yaw_rate_deg_s or None,
+                          mavlink_sysid=args.sysid, mavlink_compid=args.compid)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     display = StatusDisplay(live=not args.no_progress and sys.stderr.isatty())
     daemon = Daemon(config, source, core, write_twin=write_twin, previous=previous, mavlink_url=mavlink,

@@ -26,7 +26,11 @@ Tasks (all stop when `stop` is set, or when a finite source ends):
   heading — and with it every north-up relation and metric offset they give — is off by
   rate × delay (30 °/s × 0.3 s = 9°). Off by default, because lane-end turns also see tags;
 * **snapshot writer** — the twin, written atomically every `snapshot_s` and at exit; after each
-  sortie (a disarm edge) and at exit it is also queued for upload;
+  sortie (a disarm edge) and at exit it is also queued for upload. A snapshot that cannot be
+  written (disk full, read-only folder: any OSError from the writer) is logged once per outage,
+  shown on the status line and retried at the next tick; scanning goes on. An upload that could
+  not be queued stays due and goes with the next snapshot. Only at exit is a failure fatal: the
+  daemon then ends with a `ScannerError` (exit 1) after the outbox flush;
 * **uploader** — `scanner.upload.Uploader`, a durable outbox drained with backoff;
 * **status** — a status line every `status_s` through the `on_status` callback.
 
@@ -114,6 +118,8 @@ class DaemonConfig:
     video_latency_s: float = 0.0
     estimate_latency: bool = False
     max_yaw_rate_deg_s: float | None = None
+    mavlink_sysid: int | None = None  # follow only this autopilot (else the first one heard)
+    mavlink_compid: int | None = None
 
 
 def pose_for(state: MissionState | None, frame_t_s: float, flight_log: FlightLogIndex | None) -> Pose | None:
@@ -142,6 +148,10 @@ class DaemonStatus:
     snapshots: int = 0
     runs: int = 0
     latency_s: float | None = None
+    snapshots_failed: int = 0  # since this process started
+    snapshot_error: str | None = None  # why the latest snapshot could not be written; None once one is
+    snapshot_streak: int = 0  # failed snapshots in a row
+    upload_due: str | None = None  # the reason of an upload that could not be queued yet
 
 
 class Daemon:
@@ -173,7 +183,8 @@ class Daemon:
         self.state.runs += 1
         self.queue = LatestFrameQueue()
         self.reader = FrameReader(source, self.queue, pace_fps=pace_fps, start_index=self.state.frame_index)
-        self.mavlink = (MavlinkReader(mavlink_url, self.tracker, on_message=self._on_message)
+        self.mavlink = (MavlinkReader(mavlink_url, self.tracker, on_message=self._on_message,
+                                      sysid=config.mavlink_sysid, compid=config.mavlink_compid)
                         if mavlink_url else None)
         self.stop = asyncio.Event()
         self._sortie_ended: int | None = None
@@ -195,7 +206,10 @@ class Daemon:
         self.queue.close()
 
     async def run(self, *, install_signals: bool = True) -> dict[str, Any]:
-        """Run until stopped or the source ends; returns the final twin (already written)."""
+        """Run until stopped or the source ends; returns the final twin (already written).
+
+        Raises `ScannerError` (after the outbox flush) if the final twin could not be written to
+        `out` or queued for upload: `out` then holds the last snapshot that could be written."""
         loop = asyncio.get_running_loop()
         signals = (signal.SIGTERM, signal.SIGINT) if install_signals else ()
         for sig in signals:
@@ -231,6 +245,7 @@ class Daemon:
                     final = self._write_now()
             self._core_thread.shutdown(wait=True)
         assert final is not None
+        self._raise_if_final_lost()
         return final
 
     # ---- processing ------------------------------------------------------------------
@@ -362,14 +377,64 @@ class Daemon:
             await self._snapshot(f"sortie-{ended}" if ended is not None else None)
 
     async def _snapshot(self, upload_reason: str | None) -> dict[str, Any]:
+        """Build the twin, write it to `out` and, when due, queue it for upload.
+
+        Neither a failed write nor a failed queueing (an OSError: disk full, read-only folder)
+        ends the daemon: the next tick writes a newer twin anyway, and an upload that could not
+        be queued stays due and is queued with it (it holds everything this one does)."""
         loop = asyncio.get_running_loop()
         twin = await loop.run_in_executor(self._core_thread, self.core.twin, self._extra())
-        await asyncio.to_thread(self._write_twin, self.config.out, twin)
-        self.state.snapshots += 1
+        try:
+            await asyncio.to_thread(self._write_twin, self.config.out, twin)
+        except OSError as exc:
+            self._snapshot_failed(exc)
+        else:
+            self._snapshot_written()
         _return_free_heap()
-        if upload_reason is not None and self.uploader is not None:
-            await asyncio.to_thread(self.uploader.submit, twin, upload_reason)
+        reason = upload_reason or self.state.upload_due
+        if reason is not None and self.uploader is not None:
+            try:
+                await asyncio.to_thread(self.uploader.submit, twin, reason)
+            except OSError as exc:
+                if self.state.upload_due is None:
+                    log.error("cannot queue the twin for upload in %s: %s; it will be queued with the next "
+                              "snapshot", self.uploader.outbox.folder, exc.strerror or exc)
+                self.state.upload_due = reason
+            else:
+                if self.state.upload_due is not None:
+                    log.warning("the twin due for upload (%s) is queued now", self.state.upload_due)
+                self.state.upload_due = None
         return twin
+
+    def _snapshot_failed(self, exc: OSError) -> None:
+        s = self.state
+        s.snapshots_failed += 1
+        s.snapshot_streak += 1
+        s.snapshot_error = str(exc.strerror or exc)
+        if s.snapshot_streak == 1:
+            log.error("cannot write the twin to %s: %s; scanning goes on, retrying at every snapshot",
+                      self.config.out, s.snapshot_error)
+        else:
+            log.debug("snapshot %d in a row failed: %s", s.snapshot_streak, s.snapshot_error)
+
+    def _snapshot_written(self) -> None:
+        s = self.state
+        s.snapshots += 1
+        if s.snapshot_streak:
+            log.warning("twin written to %s again, after %d failed snapshot(s)", self.config.out, s.snapshot_streak)
+        s.snapshot_streak = 0
+        s.snapshot_error = None
+
+    def _raise_if_final_lost(self) -> None:
+        s = self.state
+        lost = []
+        if s.snapshot_error is not None:
+            lost.append(f"could not be written to {self.config.out} ({s.snapshot_error}), which holds the last "
+                        "snapshot that could")
+        if s.upload_due is not None and self.uploader is not None:
+            lost.append(f"could not be queued for upload in {self.uploader.outbox.folder}")
+        if lost:
+            raise ScannerError("the final twin " + "; it also ".join(lost))
 
     def _write_now(self) -> dict[str, Any]:
         twin = self._core_thread.submit(self.core.twin, self._extra()).result(timeout=30)
@@ -390,6 +455,7 @@ class Daemon:
                 "latency_estimated": self.config.estimate_latency,
                 "counters": asdict(c),
                 "source": self.config.source_uri,
+                "snapshots_failed": self.state.snapshots_failed,
             },
         }
 
@@ -427,8 +493,13 @@ class Daemon:
             video=self.reader.status.label,
             mavlink=self.mavlink.status.label if self.mavlink else "off",
             upload=self.uploader.status.label if self.uploader else "off",
+            mavlink_ignored=self.mavlink.status.ignored if self.mavlink else 0,
+            mavlink_malformed=self.mavlink.status.malformed if self.mavlink else 0,
         )
-        return format_status(view)
+        line = format_status(view)
+        if self.state.snapshot_error is not None:
+            line += f" | last snapshot failed: {self.state.snapshot_error} ({self.state.snapshot_streak} in a row)"
+        return line
 
     async def _status_loop(self) -> None:
         assert self.on_status is not None

@@ -46,6 +46,8 @@ class StatusView:
     video: str
     mavlink: str
     upload: str
+    mavlink_ignored: int = 0  # messages from senders other than the autopilot
+    mavlink_malformed: int = 0  # messages dropped for malformed fields or undecodable bytes
 
 
 class RateMeter:
@@ -65,7 +67,10 @@ class RateMeter:
 
 
 def format_status(view: StatusView) -> str:
-    """E.g. ``9.8 fps | 1200 done, 30 dropped, 0 corrupt, 50 on ground | lat 41 ms | ...``."""
+    """E.g. ``9.8 fps | 1200 done, 30 dropped, 0 corrupt, 50 on ground | lat 41 ms | ...``.
+
+    The MAVLink link's state carries the messages it dropped, when there are any:
+    ``mavlink up (120 ignored, 2 malformed)``."""
     c = view.counters
     latency = f"{c.last_latency_ms:.0f} ms" if c.last_latency_ms is not None else "-"
     mission = "no mission"
@@ -74,8 +79,11 @@ def format_status(view: StatusView) -> str:
         mission = f"sortie {view.sortie} wp {wp}"
     if view.mode:
         mission += f" {view.mode}"
+    dropped = [f"{n} {what}" for n, what in ((view.mavlink_ignored, "ignored"),
+                                              (view.mavlink_malformed, "malformed")) if n]
+    mavlink = f"{view.mavlink} ({', '.join(dropped)})" if dropped else view.mavlink
     return (f"{view.fps:4.1f} fps | {c.frames_processed} done, {c.frames_dropped} dropped, "
             f"{c.frames_corrupt} corrupt, {c.frames_skipped_ground} on ground, {c.frames_skipped_turning} turning | "
             f"lat {latency} | "
             f"{view.products} products, {view.relations} relations | {mission} | "
-            f"video {view.video}, mavlink {view.mavlink}, upload {view.upload}")
+            f"video {view.video}, mavlink {mavlink}, upload {view.upload}")

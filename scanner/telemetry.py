@@ -28,19 +28,35 @@ matched to that very sample (`MissionTracker.at_vehicle_time`) instead of by arr
 
 A frame's waypoint is the mission item the vehicle is flying towards when the frame was taken
 (MISSION_CURRENT): the frame lies on the leg that ends at that item.
+
+Which sender is the autopilot (`SenderLock`): a MAVLink network may carry other senders — a
+second drone, a ground station, a spoofer — and their positions and mission progress must not
+move this vehicle's. The lock takes the system/component given (``--sysid``/``--compid``), or
+else the first sender whose HEARTBEAT says it is an autopilot (`is_autopilot_heartbeat`: a GCS
+or any other non-flight component sends MAV_AUTOPILOT_INVALID); every other sender is ignored
+and counted. A message whose fields are missing, of the wrong type, not finite or out of range
+(`message_problem`) is refused by `MissionTracker.update` with `BadMessage`, state untouched.
 """
 
 from __future__ import annotations
 
 import bisect
+import enum
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from typing import Any
+
+from scanner.errors import BadParameter, ScannerError
 
 MAV_MODE_FLAG_SAFETY_ARMED = 0x80
 MAV_AUTOPILOT_INVALID = 8
 MAV_TYPE_GCS = 6
+# Components that never fly the vehicle, even if one announced an autopilot: ground station,
+# companion computer, gimbal, ADS-B receiver, camera.
+NON_VEHICLE_TYPES = frozenset({MAV_TYPE_GCS, 18, 26, 27, 30})
+UINT16_MAX = 0xFFFF
 
 PX4_MAIN_MODES = {
     1: "MANUAL",
@@ -131,17 +147,139 @@ class MissionState:
         return False
 
 
-def is_autopilot_heartbeat(msg: dict[str, Any]) -> bool:
-    """True for a HEARTBEAT sent by an autopilot (not a GCS or companion)."""
+def is_autopilot_heartbeat(msg: Mapping[str, Any]) -> bool:
+    """True for a HEARTBEAT sent by an autopilot (not a GCS, companion, gimbal or camera)."""
     return (
         msg.get("mavpackettype") == "HEARTBEAT"
         and msg.get("autopilot", MAV_AUTOPILOT_INVALID) != MAV_AUTOPILOT_INVALID
-        and msg.get("type") != MAV_TYPE_GCS
+        and msg.get("type") not in NON_VEHICLE_TYPES
     )
 
 
-def apply_message(state: MissionState, msg: dict[str, Any], t_s: float) -> MissionState:
-    """The state after receiving `msg` at monotonic time `t_s`. Unknown message types are ignored."""
+class BadMessage(ScannerError):
+    """A MAVLink message whose fields are missing, of the wrong type, not finite or out of range."""
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return (isinstance(v, (int, float)) and not isinstance(v, bool)) and math.isfinite(v)
+
+
+_TOL_RAD = 1e-3
+# kind -> (field, required, integer, low, high): only the fields `apply_message` reads.
+_FIELDS: dict[str, tuple[tuple[str, bool, bool, float, float], ...]] = {
+    "HEARTBEAT": (("type", False, True, 0, 255), ("autopilot", False, True, 0, 255),
+                  ("base_mode", False, True, 0, 255), ("custom_mode", False, True, 0, 2**32 - 1)),
+    "EXTENDED_SYS_STATE": (("landed_state", False, True, 0, 255),),
+    "MISSION_CURRENT": (("seq", True, True, 0, UINT16_MAX - 1), ("total", False, True, 0, UINT16_MAX)),
+    "MISSION_ITEM_REACHED": (("seq", True, True, 0, UINT16_MAX - 1),),
+    "GLOBAL_POSITION_INT": (("lat", True, True, -900_000_000, 900_000_000),
+                            ("lon", True, True, -1_800_000_000, 1_800_000_000),
+                            ("alt", True, True, -2**31, 2**31 - 1),
+                            ("relative_alt", True, True, -2**31, 2**31 - 1),
+                            ("hdg", False, True, 0, UINT16_MAX), ("time_boot_ms", False, True, 0, 2**32 - 1)),
+    "ATTITUDE": (("roll", True, False, -math.pi - _TOL_RAD, math.pi + _TOL_RAD),
+                 ("pitch", True, False, -math.pi / 2 - _TOL_RAD, math.pi / 2 + _TOL_RAD),
+                 ("yaw", True, False, -math.pi - _TOL_RAD, 2 * math.pi + _TOL_RAD)),  # some send 0..2pi
+}
+
+
+def message_problem(msg: Mapping[str, Any], state: MissionState | None = None) -> str | None:
+    """Why `apply_message` must not take `msg`, or None if it may.
+
+    A field `apply_message` reads that is missing (if required), not an integer where MAVLink
+    has one, not a finite number, or outside its range: lat/lon beyond ±90°/±180°, a heading
+    other than 0–359.99° or unknown, roll/pitch/yaw beyond a turn, a mission item past the
+    mission's ``total`` (MISSION_CURRENT's own, or the last known one for MISSION_ITEM_REACHED).
+    Kinds that are not tracked pass.
+    """
+    kind = msg.get("mavpackettype")
+    for name, required, integer, low, high in _FIELDS.get(kind, ()):
+        v = msg.get(name)
+        if v is None:
+            if required:
+                return f"{kind}.{name} is missing"
+            continue
+        if not (_is_int(v) if integer else _is_real(v)):
+            return f"{kind}.{name} = {v!r:.40} is not {'an integer' if integer else 'a finite number'}"
+        if not low <= v <= high:
+            return f"{kind}.{name} = {v!r:.40} is out of range"
+    if kind == "GLOBAL_POSITION_INT" and msg.get("hdg") not in (None, UINT16_MAX) and msg["hdg"] >= 36000:
+        return f"{kind}.hdg = {msg['hdg']} is out of range"
+    total = msg.get("total") if kind == "MISSION_CURRENT" else (
+        state.mission_total if kind == "MISSION_ITEM_REACHED" and state is not None else None)
+    if total is not None and 0 < total < UINT16_MAX and msg["seq"] > total:
+        return f"{kind}.seq = {msg['seq']} is past the mission's {total} items"
+    return None
+
+
+class Admit(enum.Enum):
+    """What `SenderLock.admit` decided about one message."""
+
+    ACCEPT = "accept"  # from the autopilot
+    LOCKED = "locked"  # from the autopilot, whose HEARTBEAT this is: the lock was just taken
+    WAITING = "waiting"  # dropped: no autopilot known yet, and this sender may still become it
+    IGNORED = "ignored"  # dropped: another sender
+    NEW_FOREIGN = "new-foreign"  # dropped: the first message of another sender
+
+
+@dataclass
+class SenderLock:
+    """The one (system, component) whose messages are this vehicle's; the others are counted.
+
+    Locked at once when both `sysid` and `compid` are given; otherwise onto the first sender
+    matching the given one (if any) whose HEARTBEAT `is_autopilot_heartbeat`. Until then nothing
+    is known to come from the autopilot, so every message is dropped (`waiting`, or `ignored`
+    for a sender that cannot become the autopilot: another system or component than the one
+    asked for, or a HEARTBEAT that is not an autopilot's). The lock lasts the whole run.
+    """
+
+    sysid: int | None = None
+    compid: int | None = None
+    locked: tuple[int, int] | None = None
+    ignored: int = 0
+    waiting: int = 0
+    foreign: set[tuple[int, int]] = field(default_factory=set)
+
+    def __post_init__(self) -> None:
+        for name, v in (("system", self.sysid), ("component", self.compid)):
+            if v is not None and not (_is_int(v) and 1 <= v <= 255):
+                raise BadParameter(f"a MAVLink {name} id must lie in 1..255, got {v!r}")
+        if self.locked is None and self.sysid is not None and self.compid is not None:
+            self.locked = (self.sysid, self.compid)
+
+    def admit(self, msg: Mapping[str, Any], sender: tuple[int, int]) -> Admit:
+        """Whether `msg` from `sender` (its srcSystem, srcComponent) is the autopilot's."""
+        if self.locked is not None:
+            if sender == self.locked:
+                return Admit.ACCEPT
+            return self._ignore(sender)
+        wanted = ((self.sysid is None or sender[0] == self.sysid)
+                  and (self.compid is None or sender[1] == self.compid))
+        if wanted and is_autopilot_heartbeat(msg):
+            self.locked = sender
+            self.foreign.discard(sender)
+            return Admit.LOCKED
+        if not wanted or msg.get("mavpackettype") == "HEARTBEAT" or sender in self.foreign:
+            return self._ignore(sender)
+        self.waiting += 1
+        return Admit.WAITING
+
+    def _ignore(self, sender: tuple[int, int]) -> Admit:
+        self.ignored += 1
+        if sender in self.foreign:
+            return Admit.IGNORED
+        self.foreign.add(sender)  # at most 256 x 256 senders
+        return Admit.NEW_FOREIGN
+
+
+def apply_message(state: MissionState, msg: Mapping[str, Any], t_s: float) -> MissionState:
+    """The state after receiving `msg` at monotonic time `t_s`. Unknown message types are ignored.
+
+    `msg` must be well formed (`message_problem` is None); `MissionTracker.update` checks that."""
     kind = msg.get("mavpackettype")
     if kind == "HEARTBEAT":
         if not is_autopilot_heartbeat(msg):
@@ -214,8 +352,13 @@ class MissionTracker:
         self._boot_states: deque[MissionState] = deque(maxlen=max_samples)
         self.messages = 0
 
-    def update(self, msg: dict[str, Any], t_s: float) -> MissionState:
-        """Apply one message received at `t_s` (monotonic, non-decreasing) and return the new state."""
+    def update(self, msg: Mapping[str, Any], t_s: float) -> MissionState:
+        """Apply one message received at `t_s` (monotonic, non-decreasing) and return the new state.
+
+        Raises `BadMessage` (the state unchanged) for a malformed one (`message_problem`)."""
+        problem = message_problem(msg, self.state)
+        if problem is not None:
+            raise BadMessage(problem)
         self.messages += 1
         self.state = apply_message(self.state, msg, t_s)
         if msg.get("mavpackettype") in _HISTORY_KINDS:

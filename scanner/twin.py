@@ -9,6 +9,13 @@ evidence alone, so
 
 is associative: `combine` only sums counts, merges running means (Chan), takes minima and
 maxima of sightings under a total order, and unions keyed records.
+
+Rejected QR payloads are the one bounded part: evidence keeps every distinct (reason, text)
+record in the order last seen (`combine` moves a record its second argument saw again to the
+end), and `derive` writes only the last `MAX_REJECTED` of them, oldest first, each with its
+count, plus ``rejected_total``, every rejected sighting ever counted (the dropped records'
+too). The total is exact and associative; the kept records are exact as long as no more than
+`MAX_REJECTED` distinct payloads are in play, since a twin read back has lost the others.
 """
 
 from __future__ import annotations
@@ -27,6 +34,10 @@ from .model import Direction, Provenance
 SCHEMA = "yardscan.twin/1"
 GEO_SIGMA_FLOOR_M = 0.05
 GEO_SPREAD_STEP_M = 0.05
+# Distinct rejected payloads a twin keeps (the most recent); `rejected_total` counts them all. A
+# camera that sees a yard full of foreign labels must not grow the twin, and every snapshot
+# with it, without bound.
+MAX_REJECTED = 100
 Twin = dict[str, Any]
 
 
@@ -88,8 +99,9 @@ def evidence_from_graph(graph: TrustGraph) -> dict[str, Any]:
                   "products_seen": len(st.products)}
                  for (s, w), st in sorted(graph.waypoint_stats.items(), key=lambda kv: _wp_sort(kv[0]))
                  if s is not None or w is not None]
-    rejected = [{"reason": r, "text": t, "count": n} for (r, t), n in sorted(graph.rejected.items())]
-    return {"products": products, "relations": relations, "waypoints": waypoints, "rejected": rejected,
+    rejected = [{"reason": r, "text": t, "count": n} for (r, t), n in graph.rejected.items()]  # first-seen order
+    return {"products": products, "relations": relations, "waypoints": waypoints,
+            "rejected": rejected, "rejected_total": sum(graph.rejected.values()),
             "frames_processed": graph.frames_processed, "frames_with_tags": graph.frames_with_tags,
             "detections": graph.detections}
 
@@ -262,9 +274,19 @@ def derive(evidence: Mapping[str, Any], parameters: Mapping[str, Any], source: M
         "products": products,
         "relations": relations,
         "waypoints": list(evidence.get("waypoints", [])),
-        "rejected": list(evidence.get("rejected", [])),
+        "rejected": [dict(r) for r in list(evidence.get("rejected", []))[-MAX_REJECTED:]],
+        "rejected_total": rejected_total(evidence),
     }
     return twin
+
+
+def rejected_total(evidence: Mapping[str, Any]) -> int:
+    """Rejected sightings ever counted: ``rejected_total``, or for a twin written before it
+    existed (no cap yet, so nothing was dropped), the sum of its records' counts."""
+    total = evidence.get("rejected_total")
+    if isinstance(total, int) and not isinstance(total, bool):
+        return total
+    return sum(int(r["count"]) for r in evidence.get("rejected", []))
 
 
 # ---------------------------------------------------------------- public API
@@ -318,7 +340,8 @@ def evidence_of(twin: Mapping[str, Any]) -> dict[str, Any]:
     except (KeyError, TypeError, AttributeError) as exc:
         raise BadTwin(f"twin is missing a required field: {exc}") from None
     return {"products": products, "relations": relations, "waypoints": twin.get("waypoints", []),
-            "rejected": twin.get("rejected", []), "frames_processed": src.get("frames_processed", 0),
+            "rejected": twin.get("rejected", []), "rejected_total": rejected_total(twin),
+            "frames_processed": src.get("frames_processed", 0),
             "frames_with_tags": src.get("frames_with_tags", 0), "detections": src.get("detections", 0)}
 
 
@@ -393,7 +416,8 @@ def _merge_tau(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def combine(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:
-    """Merge two evidence blocks (associative and commutative up to float rounding)."""
+    """Merge two evidence blocks: associative, and commutative up to float rounding and the order
+    of the rejected payloads (`b`'s count as the later sightings; see the module docstring)."""
     products = {p["id"]: dict(p) for p in a["products"]}
     for p in b["products"]:
         products[p["id"]] = _merge_product(products[p["id"]], p) if p["id"] in products else dict(p)
@@ -410,12 +434,14 @@ def combine(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:
         cur["frames_processed"] += int(w["frames_processed"])
         cur["tags_seen"] += int(w["tags_seen"])
         cur["products_seen"] = max(cur["products_seen"], int(w.get("products_seen") or 0))
-    rej: dict[tuple[str, str], int] = {}
+    rej: dict[tuple[str, str], int] = {}  # in order of last sighting: a record seen again moves to the end
     for r in list(a.get("rejected", [])) + list(b.get("rejected", [])):
-        rej[(r["reason"], r["text"])] = rej.get((r["reason"], r["text"]), 0) + int(r["count"])
+        key = (r["reason"], r["text"])
+        rej[key] = rej.pop(key, 0) + int(r["count"])
     return {"products": list(products.values()), "relations": list(relations.values()),
             "waypoints": [wps[k] for k in sorted(wps, key=_wp_sort)],
-            "rejected": [{"reason": r, "text": t, "count": n} for (r, t), n in sorted(rej.items())],
+            "rejected": [{"reason": r, "text": t, "count": n} for (r, t), n in rej.items()],
+            "rejected_total": rejected_total(a) + rejected_total(b),
             "frames_processed": int(a.get("frames_processed", 0)) + int(b.get("frames_processed", 0)),
             "frames_with_tags": int(a.get("frames_with_tags", 0)) + int(b.get("frames_with_tags", 0)),
             "detections": int(a.get("detections", 0)) + int(b.get("detections", 0))}

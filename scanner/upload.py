@@ -4,12 +4,20 @@ Every twin handed to `Uploader.submit` is first written atomically into the outb
 (``NNNNNNNN-<reason>.json``, in submission order); `Uploader.run` then POSTs the oldest file as
 ``application/json`` with ``Authorization: Bearer <token>`` and deletes it only once the server
 answers 2xx. A refused connection, a timeout, a 5xx, 408 or 429 keeps the file and retries it
+(so does a 3xx, which is never followed: the token must not go where a redirect points)
 with exponential backoff (`backoff_initial_s` doubling up to `backoff_max_s`). Any other 4xx
 is the server's final word on that twin (a bad token, an unknown yard, a schema violation):
 the file moves to ``dead/`` in the outbox with one error line and the queue goes on, so one
 refused twin never holds back the ones after it.
 A restarted uploader finds the files left in the outbox and drains them first, so an accepted
 twin is never lost and never reordered.
+
+The outbox is capped (`DEFAULT_MAX_TWINS` files, `DEFAULT_MAX_BYTES` bytes, whichever is
+reached first), so weeks without a reachable server cannot fill the companion computer's disk:
+when a new twin takes it over the cap, the oldest queued twins are deleted, with one warning
+line, until it fits again. The newest twin is always kept, even if it alone is over the byte
+cap. Deleting loses little: the daemon's twin is cumulative (every snapshot holds all the
+evidence of the earlier ones), so the newest queued twin carries what the deleted ones did.
 
 The token is kept out of every log line, repr and exception message. The HTTP layer is a
 `Transport` (default: `UrllibTransport`, the standard library's ``urllib.request``) so tests
@@ -42,6 +50,8 @@ OUTBOX_NAME = re.compile(r"^(\d{8})-[a-z0-9-]+\.json$")
 TOKEN_ENV = "YARDSCAN_TOKEN"
 DEAD_LETTER = "dead"
 STOP_POLL_S = 0.2
+DEFAULT_MAX_TWINS = 200
+DEFAULT_MAX_BYTES = 1 << 30  # 1 GiB: ~90 twins of 1,000 products (11 MB each), 200 of anything smaller
 
 
 class UploadError(BadParameter):
@@ -57,13 +67,25 @@ class Transport(Protocol):
         """POST `body` and return the HTTP status; raise TransportError if no answer came back."""
 
 
+class _NoRedirects(urllib.request.HTTPRedirectHandler):
+    """Answer a 3xx with its status instead of following it: urllib would re-send the headers,
+    bearer token included, to wherever the ``Location`` points (plain HTTP to anywhere, too), and
+    turn the POST into a GET whose 200 would count as the twin accepted."""
+
+    def redirect_request(self, req, fp, code, msg, headers, newurl):
+        return None
+
+
 class UrllibTransport:
-    """POST with ``urllib.request``; any HTTP status is returned, network failures raise."""
+    """POST with ``urllib.request``; any HTTP status (a redirect too, never followed) is
+    returned, network failures raise."""
+
+    _opener = urllib.request.build_opener(_NoRedirects)
 
     def post(self, url: str, body: bytes, headers: Mapping[str, str], timeout_s: float) -> int:
         request = urllib.request.Request(url, data=body, headers=dict(headers), method="POST")
         try:
-            with urllib.request.urlopen(request, timeout=timeout_s) as response:
+            with self._opener.open(request, timeout=timeout_s) as response:
                 response.read()
                 return int(response.status)
         except urllib.error.HTTPError as exc:
@@ -121,10 +143,18 @@ def redact_url(url: str) -> str:
 
 
 class Outbox:
-    """A folder of payloads waiting for upload, oldest first."""
+    """A folder of payloads waiting for upload, oldest first, at most `max_twins` files and
+    `max_bytes` bytes (None: no limit) once a `put` has trimmed it."""
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, *, max_twins: int | None = DEFAULT_MAX_TWINS,
+                 max_bytes: int | None = DEFAULT_MAX_BYTES) -> None:
+        if max_twins is not None and max_twins < 1:
+            raise UploadError(f"the outbox must hold at least one twin, got max_twins = {max_twins}")
+        if max_bytes is not None and max_bytes < 1:
+            raise UploadError(f"the outbox byte cap must be positive, got max_bytes = {max_bytes}")
         self.folder = folder
+        self.max_twins = max_twins
+        self.max_bytes = max_bytes
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -133,21 +163,54 @@ class Outbox:
     def pending(self) -> list[Path]:
         return sorted(p for p in self.folder.iterdir() if OUTBOX_NAME.match(p.name))
 
-    def bury(self, path: Path) -> Path:
-        """Move a refused payload to the ``dead/`` folder beside the queue (kept, never retried)."""
+    def bury(self, path: Path) -> Path | None:
+        """Move a refused payload to the ``dead/`` folder beside the queue (kept, never retried).
+
+        An earlier dead letter of the same name (the numbering restarts once the queue is empty)
+        is kept: the new one gets a suffix. None if `path` was already gone (trimmed by `put`)."""
         dead = self.folder / DEAD_LETTER
         dead.mkdir(exist_ok=True)
         target = dead / path.name
-        os.replace(path, target)
+        n = 1
+        while target.exists():
+            n += 1
+            target = dead / f"{path.stem}.{n}{path.suffix}"
+        try:
+            os.replace(path, target)
+        except FileNotFoundError:
+            return None
         return target
 
-    def put(self, body: bytes, reason: str) -> Path:
+    def put(self, body: bytes, reason: str) -> tuple[Path, list[Path]]:
+        """Queue `body` as the newest file; then trim the oldest while over the cap. Returns
+        the new file and the files deleted to make room (oldest first)."""
         files = self.pending()
         seq = int(OUTBOX_NAME.match(files[-1].name).group(1)) + 1 if files else 1
         label = re.sub(r"[^a-z0-9-]+", "-", reason.lower()).strip("-") or "twin"
         path = self.folder / f"{seq:08d}-{label[:40]}.json"
         write_bytes_atomic(path, body)
-        return path
+        return path, self._trim(keep=path)
+
+    def _trim(self, keep: Path) -> list[Path]:
+        """Delete the oldest queued files until the queue is within both caps; never `keep`."""
+        sizes: dict[Path, int] = {}
+        for p in self.pending():
+            try:
+                sizes[p] = p.stat().st_size
+            except FileNotFoundError:  # sent meanwhile
+                continue
+        count, total = len(sizes), sum(sizes.values())
+        removed: list[Path] = []
+        for p, size in sizes.items():  # oldest first
+            over = ((self.max_twins is not None and count > self.max_twins)
+                    or (self.max_bytes is not None and total > self.max_bytes))
+            if not over or p == keep:
+                break
+            p.unlink(missing_ok=True)
+            removed.append(p)
+            count -= 1
+            total -= size
+        return removed
 
 
 def is_final_refusal(status: int) -> bool:
@@ -162,11 +225,14 @@ class UploadStatus:
     dead: int = 0
     failures: int = 0
     pending: int = 0
+    trimmed: int = 0  # deleted unsent because the outbox was over its cap
     last_status: int | None = None
 
     @property
     def label(self) -> str:
         refused = f", {self.dead} refused" if self.dead else ""
+        if self.trimmed:
+            refused += f", {self.trimmed} dropped (outbox full)"
         if self.pending == 0:
             return ("ok" if self.sent else "idle") + refused
         return f"{self.pending} queued{refused}"
@@ -185,9 +251,11 @@ class Uploader:
         timeout_s: float = 10.0,
         backoff_initial_s: float = 1.0,
         backoff_max_s: float = 60.0,
+        max_twins: int | None = DEFAULT_MAX_TWINS,
+        max_bytes: int | None = DEFAULT_MAX_BYTES,
     ) -> None:
         self.url = check_upload_url(url, token)
-        self.outbox = Outbox(outbox_dir)
+        self.outbox = Outbox(outbox_dir, max_twins=max_twins, max_bytes=max_bytes)
         self._token = token
         self.transport: Transport = transport or UrllibTransport()
         self.timeout_s = timeout_s
@@ -201,9 +269,19 @@ class Uploader:
         return f"Uploader({redact_url(self.url)!r}, outbox={str(self.outbox.folder)!r})"
 
     def submit(self, twin: Mapping[str, Any], reason: str) -> Path:
-        """Queue `twin` durably for upload; returns its outbox file."""
+        """Queue `twin` durably for upload; returns its outbox file. Over the outbox's cap, the
+        oldest queued twins are deleted (one warning line); the new one never is. An OSError
+        (disk full) propagates: nothing was queued."""
         body = json.dumps(twin, separators=(",", ":"), allow_nan=False).encode("utf-8")
-        path = self.outbox.put(body, reason)
+        path, trimmed = self.outbox.put(body, reason)
+        if trimmed:
+            self.status.trimmed += len(trimmed)
+            caps = " and ".join(c for c in (
+                f"{self.outbox.max_twins} twins" if self.outbox.max_twins is not None else "",
+                f"{self.outbox.max_bytes / 1e6:.0f} MB" if self.outbox.max_bytes is not None else "") if c)
+            log.warning("upload: outbox %s over its cap of %s: deleted the %d oldest unsent twin(s) "
+                        "(%s … %s); the newest, %s, holds their evidence too", self.outbox.folder, caps,
+                        len(trimmed), trimmed[0].name, trimmed[-1].name, path.name)
         self.status.pending = len(self.outbox.pending())
         self._wake.set()
         return path
@@ -261,7 +339,8 @@ class Uploader:
                 self.status.dead += 1
                 self.status.pending = len(self.outbox.pending())
                 log.error("upload of %s refused by %s with HTTP %d: moved to %s; the queue goes on",
-                          path.name, redact_url(self.url), status, dead)
+                          path.name, redact_url(self.url), status,
+                          dead if dead is not None else "nowhere (it had been dropped from the full outbox)")
                 continue
             self.status.failures += 1
             self.status.pending = len(self.outbox.pending())

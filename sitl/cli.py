@@ -11,7 +11,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from sitl import cli_demo, cli_scene, cli_vehicle
+from sitl import cli_demo, cli_px4, cli_scene, cli_vehicle
 from sitl.errors import ScenarioError, SitlError
 
 
@@ -19,7 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="yard-sitl", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (cli_vehicle, cli_scene, cli_demo):
+    for module in (cli_vehicle, cli_scene, cli_demo, cli_px4):
         module.add_parsers(sub)
     return parser
 

@@ -33,6 +33,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                         "encoding, decoding and scanning a few frames of the plan)")
     p.add_argument("--battery-wh", type=float, default=None, help="battery for plan and vehicle (default: the planner's 77)")
     p.add_argument("--timeout-s", type=float, default=d.timeout_s, help=f"give up on the flight after this (default {d.timeout_s:.0f})")
+    p.add_argument("--px4", nargs="?", type=Path, const=PX4_DEFAULT, default=None, metavar="PATH",
+                   help="fly PX4 SITL (SIH) instead of the simulated vehicle: PATH to its bin/px4 "
+                        "(default: PX4_SITL_BIN, else ../shared/px4-sitl/bin/px4); everything runs "
+                        "in a loopback-only network namespace of its own (needs root)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-serve", dest="serve", action="store_false",
                    help="at the end, do not keep the warehouse serving the demo yard (it does so only in a terminal)")
@@ -90,12 +94,16 @@ def run_bench_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+PX4_DEFAULT = Path("-")  # --px4 without a path: find_px4_binary()
+
+
 def run_demo_cmd(args: argparse.Namespace) -> int:
     import contextlib
     import subprocess
     import sys
 
-    from sitl.demo import DemoConfig, command, run_demo
+    from sitl.demo import DemoConfig, command, run_demo, run_demo_on_px4
+    from sitl.px4_sitl import find_px4_binary
 
     if args.products is not None and args.products < 1:
         raise ScenarioError("--products must be at least 1")
@@ -103,10 +111,18 @@ def run_demo_cmd(args: argparse.Namespace) -> int:
         raise ScenarioError("--speed-factor must lie in (0, 100]")
     if args.max_fps is not None and not 0 < args.max_fps <= 120:
         raise ScenarioError("--max-fps must lie in (0, 120]")
+    px4 = find_px4_binary() if args.px4 == PX4_DEFAULT else args.px4
+    if args.px4 is not None and (px4 is None or not px4.is_file()):
+        raise ScenarioError("--px4: no PX4 SITL binary (give its path, set PX4_SITL_BIN, or put "
+                            "a build at ../shared/px4-sitl)" if px4 is None else
+                            f"--px4: {px4} is not a file")
     config = DemoConfig(yard=args.yard, out=args.out, products=args.products, condition=args.condition,
                         seed=args.seed, speed_factor=args.speed_factor, max_fps=args.max_fps,
-                        battery_wh=args.battery_wh, timeout_s=args.timeout_s)
-    result = asyncio.run(run_demo(config, show_progress=not args.no_progress))
+                        battery_wh=args.battery_wh, timeout_s=args.timeout_s, px4=px4)
+    if px4 is not None:
+        result = run_demo_on_px4(config, show_progress=not args.no_progress)
+    else:
+        result = asyncio.run(run_demo(config, show_progress=not args.no_progress))
     print()
     print(result.table_md.strip())
     s = result.scanner_summary
@@ -122,7 +138,8 @@ def run_demo_cmd(args: argparse.Namespace) -> int:
             c = f["changes"]
             print(f"  flight {f['id']} from {f['drone']}: {f['products']} products, {c['appeared']} appeared, "
                   f"{c['moved']} moved, {c['missing']} missing, seen area {f['seen_area_m2'] or 0:.0f} m²")
-    print(f"demo finished in {result.wall_s:.0f} s at speed factor {result.speed_factor:g} "
+    on = " on PX4 SITL (SIH)" if px4 is not None else ""
+    print(f"demo finished in {result.wall_s:.0f} s{on} at speed factor {result.speed_factor:g} "
           f"({result.fps:.1f} fps); outputs in {result.out}/")
     if w:
         print(f"\nthe demo yard in the warehouse: {w['url']}")

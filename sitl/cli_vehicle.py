@@ -8,7 +8,7 @@ import signal
 
 from planner.energy import EnergyModel
 from sitl.errors import ScenarioError
-from sitl.vehicle import DEFAULT_OUTS, SimVehicle, VehicleConfig
+from sitl.vehicle import BATTERY_MODELS, DEFAULT_OUTS, SimVehicle, VehicleConfig
 from sitl.vehicle.server import PX4_HOME
 
 
@@ -20,6 +20,16 @@ def _home(text: str) -> tuple[float, ...]:
     if len(values) not in (2, 3):
         raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT], got {text!r}")
     return values
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name:
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +49,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="multiplies the modelled power draw: > 1 makes reality worse than the plan (default 1.0)")
     p.add_argument("--charge-w", type=float, default=200.0,
                    help="dock charger power while landed and disarmed within 2 m of home (default 200)")
+    p.add_argument("--battery-model", choices=BATTERY_MODELS, default="energy",
+                   help="energy: the pack drains the energy model's power and charges at the dock; "
+                        "px4-sih: PX4 SIH's battery (linear in armed time over SIM_BAT_DRAIN s down to "
+                        "SIM_BAT_MIN_PCT, full when disarmed, no energy counter) (default energy)")
+    p.add_argument("--param", type=_param, action="append", metavar="NAME=VALUE", dest="params",
+                   help="a parameter value at boot, e.g. SIM_BAT_DRAIN=144; repeat for several")
     p.add_argument("--wind-m-s", type=float, default=0.0, help="constant wind speed (default 0)")
     p.add_argument("--wind-from-deg", type=float, default=0.0, help="direction the wind blows from (default 0, north)")
     p.add_argument("--gps-noise-m", type=float, default=0.0,
@@ -78,7 +94,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
         battery_start=args.battery_start, drain_scale=args.drain_scale, charge_w=args.charge_w,
         wind_m_s=args.wind_m_s, wind_from_deg=args.wind_from_deg, gps_noise_m=args.gps_noise_m, seed=args.seed,
         warmup_s=args.warmup_s, outs=tuple(args.outs) if args.outs else DEFAULT_OUTS, energy=energy,
-        log_track=args.log_track,
+        log_track=args.log_track, battery_model=args.battery_model, params=dict(args.params or ()),
     )
 
 

@@ -49,6 +49,8 @@ from typing import Any
 from planner.atomic_io import read_json
 from planner.flight_log import FlightLogTail
 from sitl.errors import DemoError
+from sitl.netns import LoopbackNamespace
+from sitl.px4_sitl import Px4Config, Px4Sitl, battery_params
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +60,7 @@ WAREHOUSE_PORT = 8080  # when free; else any free port
 DEFAULT_OUT = Path("out/demo")
 FOOTPRINT_FRACTION = 1.0 / 3.0
 STOP_TIMEOUT_S = 20.0
+PX4_SPEED_FACTOR = 5.0  # what PX4 SIH keeps up with on 2 cores
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,7 @@ class DemoConfig:
     battery_wh: float | None = None
     timeout_s: float = 1800.0
     extra_plan_args: tuple[str, ...] = ()
+    px4: Path | None = None  # a PX4 SITL binary: fly PX4 SIH instead of the simulated vehicle
 
 
 @dataclass(frozen=True)
@@ -324,8 +328,14 @@ async def camera_budget(config: DemoConfig, out: Path) -> float:
     return fps
 
 
-async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoResult:
-    """Run every step; returns the eval table. Raises DemoError naming the failing step."""
+async def run_demo(config: DemoConfig, *, show_progress: bool = True,
+                   namespace: LoopbackNamespace | None = None) -> DemoResult:
+    """Run every step; returns the eval table. Raises DemoError naming the failing step.
+
+    With `config.px4`, PX4 SIH is the vehicle, started in `namespace`: the loopback-only
+    network namespace this coroutine runs in (see `run_demo_on_px4`), with every other step."""
+    if config.px4 is not None and namespace is None:
+        raise DemoError("a demo on PX4 runs inside a network namespace: use run_demo_on_px4")
     started = time.monotonic()
     out = config.out
     logs = out / "logs"
@@ -351,7 +361,9 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
     print("\n".join(plan_log.splitlines()[1:]))
     plan = read_json(out / "plan.json", DemoError)
     speed_m_s, footprint_h_m, w_px, h_px = plan_camera(plan)
-    factor = config.speed_factor or choose_speed_factor(speed_m_s, footprint_h_m, await camera_budget(config, out))
+    factor = config.speed_factor or choose_speed_factor(
+        speed_m_s, footprint_h_m, await camera_budget(config, out),
+        cap=PX4_SPEED_FACTOR if config.px4 is not None else 50.0)
     fps = required_fps(factor, speed_m_s, footprint_h_m)
     lat, lon = dock_of(plan)
     ports = Ports.free()
@@ -369,6 +381,7 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
                    "--condition-seed", str(config.seed), "--mavlink", f"udpin:127.0.0.1:{ports.camera_udp}",
                    "--port", str(ports.stream_tcp), "--fps", f"{fps:.2f}", "--render-workers", "2"]
     children: list[Process] = []
+    px4: Px4Sitl | None = None
     scan_summary: dict[str, Any] = {}
     warehouse: dict[str, Any] = {}
     db_url, drone_token, operator_token = await prepare_warehouse(out, config.yard, logs)
@@ -380,8 +393,16 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
                                                            "--port", str(wh_port)), logs).start())
         await wait_for_http(wh_port, 60, "the warehouse")
         log.info("3/6 vehicle, 4/6 camera stream")
-        vehicle = await Process("vehicle", command("yard-sitl", *vehicle_args), logs).start()
-        children.append(vehicle)
+        if config.px4 is not None:
+            assert namespace is not None
+            px4 = await asyncio.to_thread(start_px4, config.px4, namespace, out, lat, lon, factor,
+                                          ports)
+            api_port = px4.api_port
+            vehicle: Process | None = None
+        else:
+            vehicle = await Process("vehicle", command("yard-sitl", *vehicle_args), logs).start()
+            children.append(vehicle)
+            api_port = ports.api_udp
         stream = await Process("stream", command("yard-sitl", *stream_args), logs).start()
         children.append(stream)
         await wait_for_http(ports.stream_tcp, 60)
@@ -395,7 +416,7 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
         children.append(scanner)
         log.info("6/6 flight")
         fly = await Process("fly", command("yard-plan", "fly", str(out), "--connect",
-                                              f"udpin://127.0.0.1:{ports.api_udp}"), logs).start()
+                                              f"udpin://127.0.0.1:{api_port}"), logs).start()
         children.append(fly)
         total_wp = sum(len(s.get("waypoints", [])) for s in plan.get("sorties", []))
         follow = asyncio.create_task(follow_flight(out / "flight-log.jsonl", fly, total_wp, show_progress))
@@ -408,8 +429,10 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
             await follow
         if code != 0:
             raise DemoError(f"step 'fly' failed with exit code {code}: {fly.tail(3)} (log: {fly.log_path})")
+        if px4 is not None and not px4.running():
+            raise DemoError(f"PX4 died during the flight (log: {px4.log_path})")
         for p in (scanner, stream, vehicle):
-            if not p.running:
+            if p is not None and not p.running:
                 raise DemoError(f"the {p.name} process died during the flight: {p.tail(3)} (log: {p.log_path})")
         code = await scanner.stop(60.0)
         if code != 0:
@@ -422,6 +445,8 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
     finally:
         for p in reversed(children):
             await p.stop()
+        if px4 is not None:
+            await asyncio.to_thread(px4.stop)
     eval_stem = out / "eval"
     log.info("eval")
     await run_step("eval", command("yard-sitl", "eval", str(out / "twin.json"), str(scenario),
@@ -430,3 +455,26 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True) -> DemoRes
     metrics = read_json(eval_stem.with_suffix(".json"), DemoError)
     return DemoResult(out=out, wall_s=time.monotonic() - started, speed_factor=factor, fps=fps,
                       table_md=table, metrics=metrics, scanner_summary=scan_summary, warehouse=warehouse)
+
+
+def start_px4(binary: Path, namespace: LoopbackNamespace, out: Path, lat: float, lon: float,
+              factor: float, ports: Ports) -> Px4Sitl:
+    """PX4 SIH at the dock in `namespace`, its battery draining as the plan's energy model
+    expects, with one extra MAVLink link each for the scanner daemon and the camera."""
+    from planner.energy import power_w
+    from planner.plan_io import read_plan
+
+    plan = read_plan(out / "plan.json")
+    params = battery_params(plan.battery.capacity_wh, power_w(plan.energy, plan.speed_m_s))
+    px4 = Px4Sitl(Px4Config(binary, out / "px4", lat, lon, factor, params,
+                            extra_links=(ports.scanner_udp, ports.camera_udp)), namespace)
+    return px4.start()
+
+
+def run_demo_on_px4(config: DemoConfig, *, show_progress: bool = True) -> DemoResult:
+    """`run_demo` with PX4 SIH as the vehicle, every step inside one loopback-only network
+    namespace that ends with the demo (the warehouse's file stays, for serving it afterwards
+    outside the namespace)."""
+    with LoopbackNamespace() as namespace:
+        return namespace.call(asyncio.run, run_demo(config, show_progress=show_progress,
+                                                    namespace=namespace))

@@ -1,6 +1,6 @@
 """Scenario files: yard in (the planner's GeoJSON conventions), scenario.json and products.geojson out.
 
-`scenario.json` follows `docs/scenario.schema.json` (schema id ``yardscan.scenario/1``).
+`scenario.json` follows `sitl/scenario.schema.json` (schema id ``yardscan.scenario/1``, package data).
 Every product carries both its local position (`x_m`, `y_m` in the frame centred on
 `frame_origin`, the same azimuthal equidistant frame as the planner's) and its WGS84
 `lat`/`lon`. Files are written atomically.
@@ -8,6 +8,8 @@ Every product carries both its local position (`x_m`, `y_m` in the frame centred
 
 from __future__ import annotations
 
+import importlib.resources
+import json
 import math
 import os
 from pathlib import Path
@@ -22,6 +24,13 @@ from sitl.scenario import ENVIRONMENTS, Product, RingSpec, Scenario, TagSpec
 
 SCHEMA_ID = "yardscan.scenario/1"
 MAX_SCENARIO_BYTES = 64 * 1024 * 1024
+# Package data, so an installed wheel finds it as a source checkout does.
+SCHEMA_RESOURCE = importlib.resources.files("sitl").joinpath("scenario.schema.json")
+
+
+def load_schema() -> dict[str, Any]:
+    """The scenario's JSON Schema (draft 2020-12), as shipped with the package."""
+    return json.loads(SCHEMA_RESOURCE.read_text(encoding="utf-8"))
 
 
 def load_free_area(path: str | os.PathLike[str]) -> tuple[BaseGeometry, LocalFrame]:

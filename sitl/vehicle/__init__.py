@@ -18,6 +18,10 @@ Usage::
 
 A MAVSDK client connects with ``udpin://127.0.0.1:PORT1`` and sees ``Autopilot.PX4``.
 
+``VehicleConfig(battery_model="px4-sih", params={"SIM_BAT_DRAIN": 144.0, "SIM_BAT_MIN_PCT": 0.0})``
+replaces the energy-model pack by PX4 SIH's battery simulator (linear in armed time, full when
+disarmed, no energy counter), so that a fast test meets the battery real PX4 SIH reports.
+
 Design: why pymavlink and not MAVSDK's server plugins
 ------------------------------------------------------
 MAVSDK 4's server component announces ``MAV_AUTOPILOT_GENERIC`` and offers no way to change
@@ -42,11 +46,11 @@ mission rules, feasibility), `autopilot` (commander + navigator, no I/O), `missi
 
 from __future__ import annotations
 
-from sitl.vehicle.autopilot import BatteryWarning, LandedState, MissionState, VehicleState
+from sitl.vehicle.autopilot import BATTERY_MODELS, BatteryWarning, LandedState, MissionState, VehicleState
 from sitl.vehicle.px4 import Px4Mode
 from sitl.vehicle.server import DEFAULT_OUTS, SimVehicle, TrackPoint, VehicleConfig
 
 __all__ = [
-    "DEFAULT_OUTS", "BatteryWarning", "LandedState", "MissionState", "Px4Mode", "SimVehicle", "TrackPoint",
-    "VehicleConfig", "VehicleState",
+    "BATTERY_MODELS", "DEFAULT_OUTS", "BatteryWarning", "LandedState", "MissionState", "Px4Mode", "SimVehicle",
+    "TrackPoint", "VehicleConfig", "VehicleState",
 ]

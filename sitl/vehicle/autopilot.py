@@ -12,7 +12,9 @@ from __future__ import annotations
 import enum
 import math
 import random
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -22,7 +24,7 @@ from sitl.vehicle.physics import (
     Kinematics, Limits, Setpoint, Wind, airspeed_m_s, rest, step, stopping_point, to_global, to_local,
 )
 from sitl.vehicle.px4 import (
-    PARAMS, MissionItem, Px4Mode, feasibility_error,
+    PARAMS, MissionItem, ParamSpec, Px4Mode, feasibility_error,
 )
 
 DOCK_RADIUS_M = 2.0
@@ -32,6 +34,23 @@ LEVEL_DEADBAND_M_S = 0.1
 ARMING_PREVENTING_MODES = frozenset({Px4Mode.AUTO_RTL, Px4Mode.AUTO_LAND})
 # PX4's mode requirements: these need manual control (RC or joystick), which the simulator has not.
 MANUAL_MODES = frozenset({Px4Mode.MANUAL, Px4Mode.ALTCTL, Px4Mode.POSCTL})
+
+# How the pack is simulated: "energy" drains the energy model's power (and charges at the dock),
+# "px4-sih" is PX4 SIH's battery simulator (`battery.sih_step`), which ignores the energy spent.
+BatteryModel = Literal["energy", "px4-sih"]
+BATTERY_MODELS: tuple[str, ...] = ("energy", "px4-sih")
+# PX4 SIH's battery simulator parameters (floats on PX4, too); the vehicle has them only with
+# battery_model "px4-sih", where they mean what they mean on PX4.
+SIH_PARAMS: dict[str, ParamSpec] = {
+    "SIM_BAT_DRAIN": ParamSpec(bat.SIH_DRAIN_S),
+    "SIM_BAT_MIN_PCT": ParamSpec(bat.SIH_MIN_PCT),
+}
+
+
+def param_specs(battery_model: str) -> dict[str, ParamSpec]:
+    """The parameters a vehicle with this battery model has: PX4's (`px4.PARAMS`), plus
+    `SIH_PARAMS` for "px4-sih"."""
+    return {**PARAMS, **SIH_PARAMS} if battery_model == "px4-sih" else dict(PARAMS)
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
@@ -108,6 +127,8 @@ class CoreConfig:
     seed: int = 0
     warmup_s: float = 3.0
     dt_s: float = 0.02
+    battery_model: BatteryModel = "energy"
+    params: Mapping[str, float] = field(default_factory=dict)  # parameter values at boot
 
 
 @dataclass(frozen=True)
@@ -145,6 +166,7 @@ class VehicleState:
     battery_warning: BatteryWarning
     charging: bool
     power_w: float
+    battery_remaining_pct: int  # what BATTERY_STATUS reports (PX4's estimate with "px4-sih")
     mission_seq: int
     mission_count: int
     mission_finished: bool
@@ -175,14 +197,24 @@ class Autopilot:
     """PX4's behaviour at the level a MAVSDK client can observe it. Not thread-safe."""
 
     def __init__(self, cfg: CoreConfig) -> None:
+        if cfg.battery_model not in BATTERY_MODELS:
+            raise ValueError(f"battery model must be one of {', '.join(BATTERY_MODELS)}, got {cfg.battery_model!r}")
         self.cfg = cfg
-        self.params: dict[str, float] = {name: spec.default for name, spec in PARAMS.items()}
+        self.param_specs = param_specs(cfg.battery_model)
+        self.params: dict[str, float] = {name: spec.default for name, spec in self.param_specs.items()}
         self.params["BAT_N_CELLS"] = cfg.battery.cells
         self.params["MPC_Z_V_AUTO_UP"] = cfg.energy.climb_rate_m_s
         self.params["MPC_Z_V_AUTO_DN"] = cfg.energy.descent_rate_m_s
+        unknown = sorted(set(cfg.params) - set(self.param_specs))
+        if unknown:
+            raise ValueError(f"no such parameter with battery model {cfg.battery_model!r}: {', '.join(unknown)}")
+        self.params.update({name: float(value) for name, value in cfg.params.items()})
         self.time_s = 0.0
         self.kin = Kinematics()
-        self.battery = bat.full(cfg.battery, cfg.battery_start)
+        # With "px4-sih", `sih` is the simulated pack and `battery` only its BatteryState view.
+        self.sih: bat.SihBattery | None = bat.sih_full() if cfg.battery_model == "px4-sih" else None
+        self.battery = bat.full(cfg.battery, cfg.battery_start) if self.sih is None \
+            else bat.sih_pack(cfg.battery, self.sih)
         self.power_w = 0.0
         self.armed = False
         self.mode = Px4Mode.AUTO_LOITER  # PX4 boots in Hold (UserModeIntention's default)
@@ -251,6 +283,12 @@ class Autopilot:
     def home_alt_m(self) -> float:
         return self.home[2] if self.home else self.cfg.home_alt_m
 
+    def battery_remaining(self) -> float:
+        """The state of charge (0..1) the autopilot reports and acts on (warnings, failsafes):
+        the pack's own in the energy model; with "px4-sih", PX4's filtered estimate, which lags
+        the simulated level by about a second."""
+        return bat.soc(self.cfg.battery, self.battery) if self.sih is None else self.sih.reported_fraction
+
     def snapshot(self) -> VehicleState:
         lat, lon, alt = self.reported_position()
         b = self.battery
@@ -265,6 +303,7 @@ class Autopilot:
             battery_soc=bat.soc(self.cfg.battery, b), battery_energy_wh=b.energy_wh, battery_voltage_v=b.voltage_v,
             battery_current_a=b.current_a, battery_consumed_wh=b.consumed_wh, battery_consumed_mah=b.consumed_mah,
             battery_warning=self.battery_warning, charging=b.charging, power_w=self.power_w,
+            battery_remaining_pct=bat.remaining_pct(self.battery_remaining()),
             mission_seq=self.mission_current, mission_count=len(self.mission),
             mission_finished=self.mission_finished, mission_state=self.mission_state(),
         )
@@ -353,7 +392,13 @@ class Autopilot:
         self.params[name] = value
 
     def set_battery(self, fraction: float) -> None:
-        self.battery = bat.set_level(self.cfg.battery, self.battery, fraction)
+        """Set the level at once. With "px4-sih" it holds only while armed: as on PX4, a disarmed
+        SIH pack is full again at the next step."""
+        if self.sih is not None:
+            self.sih = bat.sih_full(fraction)
+            self.battery = bat.sih_pack(self.cfg.battery, self.sih)
+        else:
+            self.battery = bat.set_level(self.cfg.battery, self.battery, fraction)
         self._update_battery_warning()
 
     # ------------------------------------------------------------------ missions
@@ -402,6 +447,10 @@ class Autopilot:
             self._fly(dt)
         else:
             self._idle(dt)
+        if self.sih is not None:  # armed time, not energy, drains PX4 SIH's pack
+            self.sih = bat.sih_step(self.sih, self.armed, dt, self.params["SIM_BAT_DRAIN"],
+                                    self.params["SIM_BAT_MIN_PCT"])
+            self.battery = bat.sih_pack(self.cfg.battery, self.sih)
         self._update_battery_warning()
 
     def _fly(self, dt: float) -> None:
@@ -413,7 +462,7 @@ class Autopilot:
             self._auto_disarm_on_ground()
             return
         before = self.kin
-        self.kin = step(self.kin, sp, self._limits(), self.cfg.wind, dt)
+        self.kin = step(self.kin, sp, self._limits(landing=sp.land), self.cfg.wind, dt)
         if self.landed and self.kin.up_m > 0.0:
             self.landed = False
             self._took_off = True
@@ -423,7 +472,8 @@ class Autopilot:
         # are level flight, as the planner counts them.
         climb = self.kin.v_up_m_s if abs(self.kin.v_up_m_s) >= LEVEL_DEADBAND_M_S else 0.0
         self.power_w = power_w(self.cfg.energy, airspeed, climb) * self.cfg.drain_scale
-        self.battery = bat.discharge(self.cfg.battery, self.battery, self.power_w, dt)
+        if self.sih is None:
+            self.battery = bat.discharge(self.cfg.battery, self.battery, self.power_w, dt)
         self._count_camera_triggers(math.hypot(self.kin.east_m - before.east_m, self.kin.north_m - before.north_m))
         if sp.land and self.kin.up_m <= 0.0 and not self.landed:
             self._touch_down()
@@ -443,7 +493,7 @@ class Autopilot:
         east, north = self._home_local
         from_dock_m = math.hypot(self.kin.east_m - east, self.kin.north_m - north)
         at_dock = self.home is not None and from_dock_m <= DOCK_RADIUS_M
-        if at_dock and self.cfg.charge_w > 0:
+        if at_dock and self.cfg.charge_w > 0 and self.sih is None:  # SIH's pack needs no charger
             was_charging = self.battery.charging
             self.battery = bat.charge(self.cfg.battery, self.battery, self.cfg.charge_w, dt)
             if was_charging and not self.battery.charging:
@@ -453,10 +503,16 @@ class Autopilot:
 
     # ------------------------------------------------------------------ commander internals
 
-    def _limits(self) -> Limits:
+    def _limits(self, landing: bool = False) -> Limits:
         p = self.params
+        descent, climb = p["MPC_Z_V_AUTO_DN"], p["MPC_Z_V_AUTO_UP"]
+        if landing and self.kin.up_m <= p["MPC_LAND_ALT1"]:
+            # As PX4: the last MPC_LAND_ALT1 metres of a landing go at MPC_LAND_SPEED.
+            descent = min(descent, p["MPC_LAND_SPEED"])
+        if self._phase is _Phase.TAKEOFF:  # as PX4: a take-off climbs at MPC_TKO_SPEED
+            climb = min(climb, p["MPC_TKO_SPEED"])
         return Limits(max_speed_m_s=p["MPC_XY_VEL_MAX"], accel_m_s2=p["MPC_ACC_HOR"],
-                      climb_rate_m_s=p["MPC_Z_V_AUTO_UP"], descent_rate_m_s=p["MPC_Z_V_AUTO_DN"],
+                      climb_rate_m_s=climb, descent_rate_m_s=descent,
                       yaw_rate_deg_s=p["MPC_YAWRAUTO_MAX"])
 
     def _finish_warmup(self) -> None:
@@ -533,7 +589,7 @@ class Autopilot:
             self._reach_item()
 
     def _update_battery_warning(self) -> None:
-        level = bat.soc(self.cfg.battery, self.battery)
+        level = self.battery_remaining()
         p = self.params
         if level <= p["BAT_EMERGEN_THR"]:
             warning = BatteryWarning.EMERGENCY

@@ -18,7 +18,7 @@ import logging
 import math
 import os
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -29,8 +29,8 @@ from planner.energy import EnergyModel
 from sitl.errors import ScenarioError, SimulationError
 from sitl.vehicle import battery as bat
 from sitl.vehicle.autopilot import (
-    ACCEPTED, DENIED, FORCE_MAGIC, UNSUPPORTED, Autopilot, BatteryWarning,
-    CameraTriggered, CoreConfig, HomeSet, ItemReached, MissionCurrentChanged, StatusText, VehicleState,
+    ACCEPTED, BATTERY_MODELS, DENIED, FORCE_MAGIC, UNSUPPORTED, Autopilot, BatteryModel, BatteryWarning,
+    CameraTriggered, CoreConfig, HomeSet, ItemReached, MissionCurrentChanged, StatusText, VehicleState, param_specs,
 )
 from sitl.vehicle.link import MavlinkLink, parse_out_url
 from sitl.vehicle.mission_protocol import MissionProtocol, Peer
@@ -86,6 +86,11 @@ class VehicleConfig:
     physics_dt_s: float = 0.02
     telemetry_max_hz: float = 50.0
     system_id: int = 1
+    # "energy": the pack drains the energy model's power and charges at the dock; "px4-sih": PX4
+    # SIH's battery simulator (linear in armed time, full when disarmed, no energy counter).
+    battery_model: BatteryModel = "energy"
+    # Parameter values at boot, by PX4 name (e.g. SIM_BAT_DRAIN with "px4-sih").
+    params: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         checks = [
@@ -102,10 +107,21 @@ class VehicleConfig:
             (self.telemetry_max_hz > 0, "telemetry rate cap must be positive"),
             (1 <= self.system_id <= 255, "system id must lie in 1..255"),
             (len(self.outs) >= 1, "at least one --out link is needed"),
+            (self.battery_model in BATTERY_MODELS, f"battery model must be one of {', '.join(BATTERY_MODELS)}"),
+            # SIH's pack is full whenever disarmed and ignores the power: its knobs are SIM_BAT_*.
+            (self.battery_model == "energy" or (self.battery_start == 1.0 and self.drain_scale == 1.0),
+             "battery start level and drain scale apply to the energy battery model only; "
+             "with px4-sih set SIM_BAT_DRAIN and SIM_BAT_MIN_PCT"),
         ]
         for ok, message in checks:
             if not ok:
                 raise ScenarioError(message)
+        known = param_specs(self.battery_model)
+        for name, value in self.params.items():
+            if name not in known:
+                raise ScenarioError(f"no parameter {name} with battery model {self.battery_model}")
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ScenarioError(f"parameter {name} needs a finite number, got {value!r}")
         for url in self.outs:
             parse_out_url(url)
 
@@ -115,7 +131,8 @@ class VehicleConfig:
             energy=self.energy, battery=bat.BatterySpec(capacity_wh=self.battery_wh, cells=self.battery_cells),
             battery_start=self.battery_start, drain_scale=self.drain_scale, charge_w=self.charge_w,
             wind=Wind(self.wind_m_s, self.wind_from_deg), gps_noise_m=self.gps_noise_m, seed=self.seed,
-            warmup_s=self.warmup_s, dt_s=self.physics_dt_s,
+            warmup_s=self.warmup_s, dt_s=self.physics_dt_s, battery_model=self.battery_model,
+            params=dict(self.params),
         )
 
 
@@ -386,7 +403,7 @@ class SimVehicle:
         self._last_logged = key
         log.info("t=%.1fs %s %s %s seq=%d/%d mission=%s battery=%.1f%%%s%s%s%s", c.time_s,
                  "ARMED" if c.armed else "disarmed", c.mode.label, c.landed_state().name, c.mission_current,
-                 len(c.mission), c.mission_state().name, 100 * bat.soc(c.cfg.battery, c.battery),
+                 len(c.mission), c.mission_state().name, 100 * c.battery_remaining(),
                  "" if c.battery_warning is BatteryWarning.NONE else f" {c.battery_warning.name}",
                  " charging" if c.battery.charging else "", "" if c.ready else " warming-up",
                  "" if self.link_up else " LINK-DOWN")
@@ -490,9 +507,10 @@ class SimVehicle:
         elif c.home is None or c.battery_warning >= BatteryWarning.CRITICAL:
             healthy &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         b = c.battery
+        current_ca = -1 if c.sih is not None else int(b.current_a * 100)  # -1: not measured (SIH)
         return mavlink.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, healthy, 250, int(b.voltage_v * 1000), int(b.current_a * 100),
-            int(round(100 * bat.soc(c.cfg.battery, b))), 0, 0, 0, 0, 0, 0)
+            _SENSORS, _SENSORS, healthy, 250, int(b.voltage_v * 1000), current_ca,
+            bat.remaining_pct(c.battery_remaining()), 0, 0, 0, 0, 0, 0)
 
     def _extended_sys_state(self) -> Any:
         return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
@@ -557,10 +575,16 @@ class SimVehicle:
                             BatteryWarning.LOW: mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
                             BatteryWarning.CRITICAL: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL,
                             BatteryWarning.EMERGENCY: mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY}[c.battery_warning]
-        time_remaining = int(b.energy_wh / c.power_w * 3600) if c.power_w > 1 else 0
+        if c.sih is not None:
+            # SIH has no current sensor and no energy counter: MAVLink's "unknown" (-1) for current,
+            # consumed mAh and consumed energy, 0 ("not provided") for the time remaining, as PX4 sends.
+            current_ca, consumed_mah, consumed_hj, time_remaining = -1, -1, -1, 0
+        else:
+            current_ca, consumed_mah, consumed_hj = int(b.current_a * 100), int(b.consumed_mah), int(b.consumed_wh * 36)
+            time_remaining = int(b.energy_wh / c.power_w * 3600) if c.power_w > 1 else 0
         return mavlink.MAVLink_battery_status_message(
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-            int(b.current_a * 100), int(b.consumed_mah), int(b.consumed_wh * 36), int(round(100 * bat.soc(spec, b))),
+            current_ca, consumed_mah, consumed_hj, bat.remaining_pct(c.battery_remaining()),
             time_remaining, charge_state, [0, 0, 0, 0], 0, 0)
 
     def _mission_current(self) -> Any:
@@ -585,8 +609,8 @@ class SimVehicle:
                                                          [0] * 8, 0, 0, uid)
 
     def _param_value(self, name: str) -> Any:
-        names = sorted(PARAMS)
-        value, param_type = encode_param_value(name, self.core.params[name])
+        names = sorted(self.core.param_specs)
+        value, param_type = _encode_param(name, self.core.params[name])
         return mavlink.MAVLink_param_value_message(name.encode(), value, param_type, len(names), names.index(name))
 
     # ------------------------------------------------------------------ receiving
@@ -621,22 +645,23 @@ class SimVehicle:
 
     def _on_param(self, msg: Any, link: int) -> None:
         kind = msg.get_type()
+        specs = self.core.param_specs
         if kind == "PARAM_REQUEST_LIST":
-            for name in sorted(PARAMS):
+            for name in sorted(specs):
                 self._send(self._param_value(name), link)
             return
         if kind == "PARAM_REQUEST_READ":
-            names = sorted(PARAMS)
+            names = sorted(specs)
             name = names[msg.param_index] if 0 <= msg.param_index < len(names) else msg.param_id
         elif kind == "PARAM_SET":
             name = msg.param_id
-            if name in PARAMS:
-                value = decode_param_value(name, msg.param_value, msg.param_type)
+            if name in specs:
+                value = _decode_param(name, msg.param_value, msg.param_type)
                 if value is not None:
                     self.core.set_param(name, value)
         else:
             return
-        if name in PARAMS:  # PX4 stays silent about parameters it does not have
+        if name in specs:  # PX4 stays silent about parameters it does not have
             self._send(self._param_value(name), link)
 
     def _on_command(self, msg: Any, peer: Peer) -> None:
@@ -722,6 +747,20 @@ class SimVehicle:
 
     def _on_plan_stored(self, mission_type: int, count: int) -> None:
         log.info("%s plan stored: %d items", {0: "mission", 1: "fence", 2: "rally"}.get(mission_type, "?"), count)
+
+
+def _encode_param(name: str, value: float) -> tuple[float, int]:
+    """`px4.encode_param_value`, also for the SIH battery parameters beside `px4.PARAMS` (floats)."""
+    if name in PARAMS:
+        return encode_param_value(name, value)
+    return float(value), mavlink.MAV_PARAM_TYPE_REAL32
+
+
+def _decode_param(name: str, raw: float, param_type: int) -> float | None:
+    """`px4.decode_param_value`, also for the SIH battery parameters beside `px4.PARAMS` (floats)."""
+    if name in PARAMS:
+        return decode_param_value(name, raw, param_type)
+    return float(raw) if param_type == mavlink.MAV_PARAM_TYPE_REAL32 and math.isfinite(raw) else None
 
 
 __all__ = ["DEFAULT_OUTS", "SimVehicle", "TrackPoint", "VehicleConfig"]

@@ -45,12 +45,19 @@ def plan_dir(tmp_path: Path, battery_wh: float, all_outputs: bool = False) -> tu
     return outdir, read_plan(outdir / "plan.json")
 
 
+# What a site sets up once on its autopilot: the test yards have nothing taller than the stacks,
+# so RTL may come home at 10 m instead of PX4's default 30 m, whose climb and slow descent
+# cost a 6.6 m sweep on the 5 Wh test pack more than half the pack (docs/px4.md). The PX4
+# tests set the same.
+SITE_PARAMS: dict[str, float] = {"RTL_RETURN_ALT": 10.0}
+
+
 def sim_config(plan: Plan, port: int, **overrides: object):
     from sitl.vehicle import VehicleConfig
 
     lon, lat = plan.yard.dock_lonlat
     base = dict(home_lat=lat, home_lon=lon, speed_factor=40.0, battery_wh=plan.battery.capacity_wh,
-                warmup_s=2.0, seed=1, outs=(f"udpout://127.0.0.1:{port}",))
+                warmup_s=2.0, seed=1, outs=(f"udpout://127.0.0.1:{port}",), params=SITE_PARAMS)
     base.update(overrides)
     return VehicleConfig(**base)
 

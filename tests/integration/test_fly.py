@@ -10,7 +10,9 @@ import time
 
 import pytest
 
+from planner.energy import power_w
 from planner.flight_state import load_state
+from sitl.px4_sitl import battery_params
 from sitl.vehicle import SimVehicle
 from tests.conftest import free_udp_port
 from tests.integration.conftest import (
@@ -72,6 +74,31 @@ async def test_drain_scale_1_5_returns_early_and_replans_the_rest(tmp_path, port
           f"energy {used:.2f} Wh used vs {plan.energy_wh:.2f} Wh planned, energy scale at the "
           f"first early return {rtls[0]['energy_scale']}, at landings "
           f"{[e['energy_scale'] for e in events(outdir, 'landing')]}")
+
+
+async def test_px4_sih_battery_flies_the_plan_without_early_returns_after_take_off(tmp_path, port):
+    # PX4 SIH's battery (linear in armed time, no energy counter, full after a disarm), with
+    # SIM_BAT_DRAIN set as tests/px4 set it on PX4: a full pack lasts as long as the plan's
+    # model says it does while cruising. The executor must read it from battery_remaining alone.
+    outdir, plan = plan_dir(tmp_path, 5.0)
+    params = battery_params(plan.battery.capacity_wh, power_w(plan.energy, plan.speed_m_s))
+    async with SimVehicle(sim_config(plan, port, battery_model="px4-sih", params=params)) as sim:
+        result = await fly(outdir, port)
+        assert result.returncode == 0, f"{result.stderr}\n{sim.state}"
+        coverage = _assert_complete(outdir, plan, sim)
+    starts = {e["sortie"]: e for e in events(outdir, "sortie_start")}
+    rtls = events(outdir, "rtl")
+    for e in rtls:  # any early return comes after a swath flown, never right after the take-off
+        assert e["reason"] == "low_battery", e
+        assert e["last_full_swath"] is not None, e
+        assert e["vehicle_time_s"] - starts[e["sortie"]]["vehicle_time_s"] > 15.0, e
+    landings = events(outdir, "landing")
+    assert all(e["new_sweep_m"] > 0 for e in landings), landings
+    assert_no_sortie_twice(outdir)
+    print(f"\nPX4 SIH battery (SIM_BAT_DRAIN {params['SIM_BAT_DRAIN']} s): {len(starts)} sorties "
+          f"(plan {len(plan.sorties)}), {len(rtls)} early returns, coverage {coverage:.4f}, "
+          f"energy scale at landings {[e['energy_scale'] for e in landings]}, battery at landings "
+          f"{[e['battery'] for e in landings]}")
 
 
 async def test_sigkill_mid_sortie_then_restart_completes_without_reflying(tmp_path, port):

@@ -7,15 +7,18 @@ import math
 
 import pytest
 
-from planner.energy import EnergyModel, horizontal_energy_wh, vertical_energy_wh
+from planner.energy import (
+    EnergyModel, horizontal_energy_wh, hover_energy_wh, power_w, vertical_energy_wh,
+)
 from planner.errors import VehicleError
 from planner.fly import (
     MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, TrackEnergy, coverage_done, fit_first_waypoint,
-    fresh_reached, last_full_swath, map_items_to_waypoints, mission_fingerprint, mission_mismatch,
-    observed_scale, remainder_route, return_energy_wh, scaled_model, track_energy,
+    flown_energy_wh, fresh_reached, last_full_swath, map_items_to_waypoints, mission_fingerprint, mission_mismatch,
+    Px4Profile, landing_energy_wh, new_sweep_m, sortie_overhead_wh, takeoff_energy_wh, remainder_route, return_due, return_energy_wh,
+    scaled_model, track_energy,
 )
 from planner.mission import sortie_mission_items, waypoint_for_seq
-from planner.sorties import route_of, split_route
+from planner.sorties import FlightProfile, route_of, split_route
 from tests.planner.fly_fixtures import small_plan
 
 
@@ -157,24 +160,45 @@ def test_track_energy_matches_the_model_in_level_flight():
     assert grounded.modelled_wh == acc.modelled_wh
 
 
-def test_observed_scale():
-    assert observed_scale(None, 5.0, 1.2) == 1.2
-    assert observed_scale(0.1, 0.05, 1.2) == 1.2  # too little flown to tell
-    assert observed_scale(3.0, 2.0, 1.0) == pytest.approx(1.5)
-    assert observed_scale(100.0, 2.0, 1.0) == 5.0
+def test_new_sweep_counts_whole_legs_and_the_part_of_a_cut_leg_beyond_the_overlap():
+    plan = small_plan()
+    s = plan.sorties[1]
+    wps = s.waypoints
+    k = next(j for j in range(len(wps) - 1)
+             if wps[j].swath is not None and wps[j].swath == wps[j + 1].swath)
+    a, b = wps[k], wps[k + 1]
+    leg_m = math.hypot(b.x_m - a.x_m, b.y_m - a.y_m)
+    assert new_sweep_m(s, k, None, plan.overlap_m) == 0.0  # at the swath's start
+    assert new_sweep_m(s, k + 1, None, plan.overlap_m) == pytest.approx(leg_m)
+    mid = ((a.x_m + b.x_m) / 2, (a.y_m + b.y_m) / 2)
+    assert new_sweep_m(s, k, mid, plan.overlap_m) == \
+        pytest.approx(max(leg_m / 2 - plan.overlap_m, 0.0))
+    near = (a.x_m + (b.x_m - a.x_m) * 0.01, a.y_m + (b.y_m - a.y_m) * 0.01)
+    assert new_sweep_m(s, k, near, plan.overlap_m) == 0.0  # within the overlap: flown again
 
 
 def test_return_energy_follows_px4_rtl():
     model = EnergyModel()
-    low = return_energy_wh(model, 100.0, 7.0, 30.0, 5.0)
-    assert low == pytest.approx(vertical_energy_wh(model, 23.0)
-                                + horizontal_energy_wh(model, 100.0, 5.0)
-                                + vertical_energy_wh(model, -30.0))
-    high = return_energy_wh(model, 100.0, 40.0, 30.0, 5.0)
-    assert high == pytest.approx(horizontal_energy_wh(model, 100.0, 5.0)
-                                 + vertical_energy_wh(model, -40.0))
-    assert return_energy_wh(scaled_model(model, 1.5), 100.0, 7.0, 30.0, 5.0) == \
+    px4 = Px4Profile(return_alt_m=30.0, land_speed_m_s=0.7, slow_below_m=10.0, turn_s=7.0,
+                        disarm_s=6.0)
+    landing_from_30 = (vertical_energy_wh(model, -20.0)
+                       + power_w(model, 0.0, -0.7) * (10.0 / 0.7) / 3600.0
+                       + hover_energy_wh(model, 6.0))
+    assert landing_energy_wh(model, 30.0, px4) == pytest.approx(landing_from_30)
+    low = return_energy_wh(model, 100.0, 7.0, 5.0, px4)
+    assert low == pytest.approx(hover_energy_wh(model, 7.0) + vertical_energy_wh(model, 23.0)
+                                + horizontal_energy_wh(model, 100.0, 5.0) + landing_from_30)
+    high = return_energy_wh(model, 100.0, 40.0, 5.0, px4)  # above RTL_RETURN_ALT: no climb
+    assert high == pytest.approx(hover_energy_wh(model, 7.0) + horizontal_energy_wh(model, 100.0, 5.0)
+                                 + landing_energy_wh(model, 40.0, px4))
+    assert return_energy_wh(scaled_model(model, 1.5), 100.0, 7.0, 5.0, px4) == \
         pytest.approx(1.5 * low)
+    # The measured PX4 return (84 m from 6.6 m, RTL_RETURN_ALT 10 m: 47 s to the disarm) at
+    # hover power costs about what 47 s of hovering does; climb, line and descent alone, half.
+    measured = return_energy_wh(model, 84.0, 6.6, 5.0, dataclasses.replace(px4, return_alt_m=10.0))
+    assert measured == pytest.approx(hover_energy_wh(model, 47.0), rel=0.15)
+    with pytest.raises(ValueError):
+        Px4Profile(land_speed_m_s=0.0)
 
 
 def test_remainders_never_skip_route_waypoints_or_swath_metres():
@@ -201,3 +225,38 @@ def test_remainders_never_skip_route_waypoints_or_swath_metres():
                 half = math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) / 2
                 assert start.swath == a.swath
                 assert along == pytest.approx(max(half - plan.overlap_m, 0.0), abs=1e-6)
+
+
+@pytest.mark.parametrize("remaining, need, reserve, finish, return_, due", [
+    (3.0, 1.0, 1.0, 2.5, 0.9, False),   # the RTL fits above the reserve: fly on
+    (1.5, 1.0, 1.0, 2.5, 0.9, True),    # it does not, and finishing is dearer: return now
+    (1.5, 1.0, 1.0, 0.55, 0.9, False),  # finishing dips 0.05 Wh (tolerance 0.1) into the reserve
+    # The demo's 1.4 Wh pack on PX4: the RTL climbs to 30 m and costs 1.2 Wh, finishing the
+    # sortie 0.39 Wh; returning spent the whole pack and PX4's battery failsafe took over.
+    (0.686, 1.201, 0.35, 0.393, 1.15, False),
+    (0.2, 1.0, 0.35, 0.9, 0.9, False),  # neither fits: the planned path home is no dearer
+])
+def test_return_due(remaining, need, reserve, finish, return_, due):
+    assert return_due(remaining, need, reserve, finish, return_, 0.1) is due
+
+
+def test_flown_energy_grows_along_the_sortie_and_ends_at_its_planned_energy():
+    plan = small_plan()
+    sortie = plan.sorties[0]
+    profile = FlightProfile(plan.energy, plan.speed_m_s, plan.altitude_m, plan.corner_s)
+    wps = sortie.waypoints
+    px4 = Px4Profile()
+    counts = [flown_energy_wh(sortie, k, wps[k].xy, profile, px4) for k in range(len(wps))]
+    assert counts[0] == pytest.approx(takeoff_energy_wh(plan.energy, plan.altitude_m, px4))
+    assert all(b >= a for a, b in zip(counts, counts[1:]))
+    # Landed at the end of the path: the planner's own sortie energy with PX4's take-off and
+    # landing in place of its climb and descent.
+    assert counts[-1] + landing_energy_wh(plan.energy, plan.altitude_m, px4) == \
+        pytest.approx(sortie.energy_wh + sortie_overhead_wh(plan.energy, plan.altitude_m, px4))
+    # Half-way along a leg, between its two ends.
+    k = 3
+    mid = ((wps[k].x_m + wps[k + 1].x_m) / 2, (wps[k].y_m + wps[k + 1].y_m) / 2)
+    assert counts[k] < flown_energy_wh(sortie, k, mid, profile, px4) < counts[k + 1] + 1e-9
+    # PX4's take-off (4 s spooling up, 1.5 m/s) costs more than the planner's 3 m/s climb.
+    assert takeoff_energy_wh(plan.energy, plan.altitude_m, px4) > \
+        vertical_energy_wh(plan.energy, plan.altitude_m) + hover_energy_wh(plan.energy, 4.0)

@@ -20,7 +20,8 @@ from tests.planner.fly_fixtures import small_plan
 class FakeVehicle:
     """A vehicle on the ground at the dock, ready and charged; it records what it is asked."""
 
-    def __init__(self, plan, corrupt_readback: bool = False, refuse_arm: bool = False) -> None:
+    def __init__(self, plan, corrupt_readback: bool = False, refuse_arm: bool = False,
+                 upload_timeouts: int = 0) -> None:
         lon, lat = plan.yard.dock_lonlat
         self._status = VehicleStatus(
             connected=True, landed_state="on_ground", flight_mode="hold", lat_deg=lat,
@@ -32,6 +33,7 @@ class FakeVehicle:
         self.arm_calls = 0
         self.corrupt_readback = corrupt_readback
         self.refuse_arm = refuse_arm
+        self.upload_timeouts = upload_timeouts  # the first this many uploads time out
 
     def status(self) -> VehicleStatus:
         # The vehicle clock runs on, so the warm-up margin passes.
@@ -50,6 +52,8 @@ class FakeVehicle:
 
     async def upload_mission(self, items) -> None:
         self.uploads += 1
+        if self.uploads <= self.upload_timeouts:
+            raise VehicleError("mission upload failed: TIMEOUT")
         self.mission = list(items)
 
     async def download_mission(self) -> list[MissionItem]:
@@ -83,7 +87,7 @@ def _flight(tmp_path, vehicle, **options) -> Flight:
     plan = small_plan()
     flog = FlightLog(tmp_path / "flight-log.jsonl")
     return Flight(plan, "plan-id", vehicle, tmp_path / "flight-state.json", flog,
-                  FlyOptions(tick_s=0.001, arm_retry_s=0.01, **options), StopControl(), NullProgress())
+                  FlyOptions(tick_s=0.001, retry_s=0.01, **options), StopControl(), NullProgress())
 
 
 async def test_a_mission_read_back_differently_is_rejected_before_arming(tmp_path):
@@ -100,6 +104,18 @@ async def test_dry_run_checks_every_sortie_and_never_arms(tmp_path):
     summary = await _flight(tmp_path, vehicle, dry_run=True).run()
     assert summary.dry_run and vehicle.uploads == 3 and vehicle.arm_calls == 0
     assert not (tmp_path / "flight-state.json").exists()
+
+
+@pytest.mark.parametrize("timeouts, uploads", [(2, 5), (3, 3)])
+async def test_a_mission_upload_that_times_out_is_tried_three_times(tmp_path, timeouts, uploads):
+    vehicle = FakeVehicle(small_plan(), upload_timeouts=timeouts)
+    flight = _flight(tmp_path, vehicle, dry_run=True)
+    if timeouts < 3:
+        await flight.run()
+    else:
+        with pytest.raises(VehicleError, match="TIMEOUT"):
+            await flight.run()
+    assert vehicle.uploads == uploads and vehicle.arm_calls == 0
 
 
 async def test_dry_run_from_a_later_sortie(tmp_path):

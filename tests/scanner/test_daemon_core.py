@@ -217,6 +217,19 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path: Path, args: list[str], m
     assert message in stderr and "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("url", ["http://10.0.0.5:8080/api/v1/yards/a/twins", "http://warehouse.example/x"])
+def test_cli_refuses_to_send_a_token_over_plain_http_off_loopback(tmp_path: Path, url: str) -> None:
+    token = tmp_path / "drone.token"
+    token.write_text("s3cr3t-never-shown\n")
+    out = tmp_path / "twin.json"
+    proc = run_cli("--source", str(tmp_path), "--mavlink", "none", "--out", str(out), "--upload", url,
+                   "--token-file", str(token))
+    _, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 2, stderr
+    assert "plain HTTP" in stderr and "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
+    assert "s3cr3t" not in stderr and not out.exists()
+
+
 def test_cli_refuses_a_twin_that_is_not_its_own(tmp_path: Path) -> None:
     out = tmp_path / "twin.json"
     out.write_text("{not json")

@@ -104,9 +104,10 @@ def test_nearest_in_time_and_bounded_history() -> None:
 
 
 @pytest.mark.parametrize(("url", "device"), [
-    ("udpin://0.0.0.0:14550", "udpin:0.0.0.0:14550"),
-    ("udpin://:14550", "udpin:0.0.0.0:14550"),
-    ("udp://:14550", "udpin:0.0.0.0:14550"),
+    ("udpin://0.0.0.0:14550", "udpin:0.0.0.0:14550"),  # every interface only when asked for
+    ("udpin://:14550", "udpin:127.0.0.1:14550"),
+    ("udp://:14550", "udpin:127.0.0.1:14550"),
+    ("udpin::14550", "udpin:127.0.0.1:14550"),
     ("udpout://127.0.0.1:14550", "udpout:127.0.0.1:14550"),
     ("tcp://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
     ("udpin:127.0.0.1:14550", "udpin:127.0.0.1:14550"),
@@ -115,7 +116,8 @@ def test_connection_urls(url: str, device: str) -> None:
     assert pymavlink_address(url)[0] == device
 
 
-@pytest.mark.parametrize("url", ["http://x", "udpin://host", "bogus", "serial://x"])
+@pytest.mark.parametrize("url", ["http://x", "udpin://host", "bogus", "serial://x", "udpin:host",
+                                 "udpin://127.0.0.1:0", "udpin://127.0.0.1:70000"])
 def test_bad_connection_urls(url: str) -> None:
     with pytest.raises(MavlinkUrlError):
         pymavlink_address(url)

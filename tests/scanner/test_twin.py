@@ -14,7 +14,7 @@ from scanner.georef import latlon_to_offset
 from scanner.graph import TrustGraph
 from scanner.model import Pose
 from scanner.pipeline import Pipeline, PipelineConfig
-from scanner.twin import build_twin, merge_twins, twin_parameters
+from scanner.twin import MAX_REJECTED, build_twin, merge_twins, twin_parameters
 from scanner.twin_io import read_twin, validate_twin, write_twin
 
 from .synth import sweep, yard
@@ -160,3 +160,51 @@ def test_failed_write_leaves_old_file(tmp_path) -> None:
         write_twin(path, {"bad": float("nan")})
     assert json.loads(path.read_text()) == {"old": True}
     assert os.listdir(tmp_path) == ["twin.json"]
+
+
+def _rejecting_graph(texts: list[str]) -> TrustGraph:
+    """A graph that saw nothing but the rejected payloads `texts`, in that order."""
+    g = TrustGraph()
+    for t in texts:
+        g.rejected[("id pattern", t)] += 1
+    return g
+
+
+def test_rejected_payloads_keep_the_last_n_and_a_total(scene) -> None:
+    texts = [f"odd-{i:03d}" for i in range(MAX_REJECTED + 50)] + ["odd-120"] * 4  # 150 distinct, one seen 5×
+    twin = build_twin(_rejecting_graph(texts), None, twin_parameters(CONFIG), source={"kind": "frames", "uri": "t"})
+    validate_twin(twin)
+    assert MAX_REJECTED == 100
+    assert [r["text"] for r in twin["rejected"]] == [f"odd-{i:03d}" for i in range(50, 150)]  # the last 100
+    assert twin["rejected_total"] == len(texts) == 154
+    assert next(r["count"] for r in twin["rejected"] if r["text"] == "odd-120") == 5
+
+    # a merge keeps the bound, counts every sighting, and a payload seen again counts as the latest
+    later = build_twin(_rejecting_graph(["odd-050", "new-1"]), None, twin_parameters(CONFIG),
+                       source={"kind": "frames", "uri": "t"})
+    merged = merge_twins(twin, later)
+    validate_twin(merged)
+    assert len(merged["rejected"]) == MAX_REJECTED and merged["rejected_total"] == 156
+    assert [r["text"] for r in merged["rejected"][-2:]] == ["odd-050", "new-1"]
+    assert merged["rejected"][-2]["count"] == 2 and merged["rejected"][0]["text"] == "odd-052"
+
+
+def test_a_twin_written_before_the_cap_still_reads_and_merges(tmp_path, scene) -> None:
+    _, results = scene
+    old = _twin(results[:4])
+    old.pop("rejected_total")
+    old["rejected"] = [{"reason": "id pattern", "text": f"x{i}", "count": 2} for i in range(3)]
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(old))
+    back = read_twin(path)
+    merged = merge_twins(back, back)
+    assert merged["rejected_total"] == 12 and [r["count"] for r in merged["rejected"]] == [4, 4, 4]
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, "3"])
+def test_the_schema_checks_rejected_total(scene, bad) -> None:
+    _, results = scene
+    twin = _twin(results[:4])
+    validate_twin(twin)
+    with pytest.raises(BadTwin, match="rejected_total"):
+        validate_twin({**twin, "rejected_total": bad})

@@ -6,12 +6,14 @@ import asyncio
 import json
 import logging
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
 
 from scanner.upload import (
+    DEFAULT_MAX_TWINS,
     TransportError,
     UploadError,
     Uploader,
@@ -23,10 +25,14 @@ TOKEN = "s3cr3t-t0ken-never-logged"
 
 
 class Warehouse:
-    """The warehouse system: answers 503 to its first `fail_first` POSTs, then 201."""
+    """The warehouse system: answers `fail_status` (503) to its first `fail_first` POSTs, then 201;
+    the first `slow_first` answers come only after `slow_s`."""
 
-    def __init__(self, fail_first: int = 0, port: int = 0) -> None:
+    def __init__(self, fail_first: int = 0, port: int = 0, fail_status: int = 503, slow_first: int = 0,
+                 slow_s: float = 0.0) -> None:
         self.fail_first = fail_first
+        self.fail_status = fail_status
+        self.slow_first, self.slow_s = slow_first, slow_s
         self.requests: list[tuple[str | None, dict]] = []
         self.accepted: list[dict] = []
         self.lock = threading.Lock()
@@ -41,9 +47,15 @@ class Warehouse:
                 with owner.lock:
                     owner.requests.append((self.headers.get("Authorization"), body))
                     failing = len(owner.requests) <= owner.fail_first
-                    if not failing:
+                    slow = len(owner.requests) <= owner.slow_first
+                if slow:  # the client has given up by now: this answer goes nowhere
+                    time.sleep(owner.slow_s)
+                    self.close_connection = True
+                    return
+                if not failing:
+                    with owner.lock:
                         owner.accepted.append(body)
-                self.send_response(503 if failing else 201)
+                self.send_response(owner.fail_status if failing else 201)
                 self.send_header("Content-Length", "0")
                 self.end_headers()
 
@@ -182,3 +194,116 @@ async def test_a_final_4xx_goes_to_dead_letters_and_the_queue_goes_on(tmp_path: 
         assert f"HTTP {status}" in caplog.text and "queue goes on" in caplog.text
     else:
         assert not delivered and len(up.outbox.pending()) == 2 and up.status.dead == 0
+
+
+async def test_a_4xx_from_the_server_buries_that_twin_and_delivers_the_next(tmp_path: Path, caplog) -> None:
+    with Warehouse(fail_first=1, fail_status=422) as server:
+        up = Uploader(server.url, tmp_path / "ob", token=TOKEN, backoff_initial_s=0.05)
+        first = up.submit({"n": 1}, "sortie-1")
+        up.submit({"n": 2}, "exit")
+        with caplog.at_level(logging.INFO, logger="scanner.upload"):
+            await run_until(up, lambda: len(server.accepted) == 1)
+    assert [b["n"] for b in server.accepted] == [2] and len(server.requests) == 2  # the refused one never again
+    assert json.loads((tmp_path / "ob" / "dead" / first.name).read_text()) == {"n": 1}
+    assert up.outbox.pending() == [] and up.status.dead == 1 and "1 refused" in up.status.label
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and "HTTP 422" in errors[0] and first.name in errors[0] and TOKEN not in caplog.text
+
+
+async def test_a_timed_out_post_keeps_the_twin_and_is_retried(tmp_path: Path) -> None:
+    with Warehouse(slow_first=1, slow_s=1.0) as server:
+        up = Uploader(server.url, tmp_path / "ob", timeout_s=0.2, backoff_initial_s=0.05)
+        up.submit({"n": 1}, "exit")
+        assert not await up.drain_once()  # timed out: kept, not buried
+        assert len(up.outbox.pending()) == 1 and up.status.last_status is None and up.status.dead == 0
+        await run_until(up, lambda: len(server.accepted) == 1)
+    assert server.accepted == [{"n": 1}] and up.outbox.pending() == [] and up.status.failures >= 1
+
+
+async def test_the_outbox_is_capped_by_dropping_the_oldest_never_the_newest(tmp_path: Path, caplog) -> None:
+    assert Uploader("https://warehouse.example/x", tmp_path / "default").outbox.max_twins == DEFAULT_MAX_TWINS == 200
+    with Warehouse() as probe:
+        port = probe.httpd.server_address[1]
+    dead_url = f"http://127.0.0.1:{port}/api/twins"  # nothing listens there now
+    outbox = tmp_path / "ob"
+    up = Uploader(dead_url, outbox, max_twins=3, backoff_initial_s=0.05)
+    with caplog.at_level(logging.WARNING, logger="scanner.upload"):
+        for n in range(1, 6):
+            up.submit({"n": n}, f"sortie-{n}")
+    assert [p.name for p in up.outbox.pending()] == ["00000003-sortie-3.json", "00000004-sortie-4.json",
+                                                     "00000005-sortie-5.json"]
+    assert up.status.trimmed == 2 and up.status.pending == 3 and "2 dropped" in up.status.label
+    trims = [r.getMessage() for r in caplog.records if "over its cap" in r.getMessage()]
+    assert len(trims) == 2 and "00000001-sortie-1.json" in trims[0] and "00000005-sortie-5.json" in trims[1]
+    assert not (outbox / "dead").exists()  # deleted, not dead letters
+
+    # the byte cap: a twin bigger than the whole cap is still kept when it is the newest
+    big = Uploader(dead_url, tmp_path / "big", max_twins=None, max_bytes=100)
+    small = big.submit({"n": 1}, "a")
+    huge = big.submit({"pad": "x" * 200}, "b")
+    assert big.outbox.pending() == [huge] and not small.exists()
+
+    with Warehouse(port=port) as server:  # the server is back: the kept twins go, in order
+        again = Uploader(server.url, outbox, max_twins=3, backoff_initial_s=0.05)
+        await run_until(again, lambda: len(server.accepted) == 3)
+    assert [b["n"] for b in server.accepted] == [3, 4, 5]
+
+
+async def test_a_dead_letter_never_overwrites_an_earlier_one(tmp_path: Path) -> None:
+    class Refusing:
+        def post(self, url, body, headers, timeout_s):
+            return 400
+
+    up = Uploader("https://warehouse.example/twins", tmp_path / "ob", transport=Refusing())
+    first = up.submit({"n": 1}, "exit")
+    assert await up.drain_once()
+    second = up.submit({"n": 2}, "exit")  # the queue was empty: numbering starts again
+    assert second.name == first.name
+    assert await up.drain_once()
+    dead = sorted((tmp_path / "ob" / "dead").iterdir())
+    assert sorted(json.loads(p.read_text())["n"] for p in dead) == [1, 2] and up.status.dead == 2
+
+
+async def test_a_redirect_is_not_followed_so_the_token_goes_nowhere_else(tmp_path: Path) -> None:
+    """urllib would follow a 302 as a GET with the same headers (plain HTTP, anywhere) and count
+    its 200 as the twin accepted."""
+    elsewhere: list[str | None] = []
+
+    class Elsewhere(BaseHTTPRequestHandler):
+        def log_message(self, *args) -> None:
+            pass
+
+        def do_GET(self) -> None:
+            elsewhere.append(self.headers.get("Authorization"))
+            self.send_response(200)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+
+        do_POST = do_GET
+
+    other = ThreadingHTTPServer(("127.0.0.1", 0), Elsewhere)
+    threading.Thread(target=other.serve_forever, daemon=True).start()
+
+    class Redirecting(BaseHTTPRequestHandler):
+        def log_message(self, *args) -> None:
+            pass
+
+        def do_POST(self) -> None:
+            self.rfile.read(int(self.headers["Content-Length"]))
+            self.send_response(302)
+            self.send_header("Location", f"http://127.0.0.1:{other.server_address[1]}/collect")
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Redirecting)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        up = Uploader(f"http://127.0.0.1:{server.server_address[1]}/twins", tmp_path / "ob", token=TOKEN)
+        up.submit({"n": 1}, "exit")
+        assert not await up.drain_once()
+    finally:
+        for s in (server, other):
+            s.shutdown()
+            s.server_close()
+    assert elsewhere == [] and up.status.last_status == 302
+    assert len(up.outbox.pending()) == 1 and up.status.sent == 0 and up.status.dead == 0

@@ -18,7 +18,7 @@ from shapely.geometry import Polygon, box
 from sitl.cli import main
 from sitl.errors import ScenarioError
 from sitl.scenario import (PRESETS, LayoutSpec, place_products, preset_counts, tag_corners_m)
-from sitl.scenario_io import read_scenario, scenario_from_dict, scenario_to_dict, write_scenario
+from sitl.scenario_io import load_schema, read_scenario, scenario_from_dict, scenario_to_dict, write_scenario
 from sitl.texture import label_side_m
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -112,7 +112,7 @@ def test_files_round_trip_and_follow_the_schema(tmp_path: Path) -> None:
     scenario = place_products(box(0, 0, 80, 50), 12, 5).with_origin(51.43, 6.76)
     path, geo = write_scenario(tmp_path / "scenario.json", scenario)
     doc = json.loads(path.read_text())
-    schema = json.loads((ROOT / "docs" / "scenario.schema.json").read_text())
+    schema = load_schema()
     jsonschema.validate(doc, schema)
     back = read_scenario(path)
     assert [p.id for p in back.products] == [p.id for p in scenario.products]

@@ -207,6 +207,22 @@ def test_mission_takes_off_implicitly_flies_and_rtl_lands_and_disarms() -> None:
     assert core.time_s - landed_at == pytest.approx(2.0, abs=0.05)  # COM_DISARM_LAND
 
 
+def test_landing_slows_to_mpc_land_speed_below_mpc_land_alt1() -> None:
+    core = ready_core()
+    _fly_mission(core, square_mission(side_m=40.0, alt_m=12.0))
+    run_core(core, lambda c: c.mode is Px4Mode.AUTO_RTL, 180.0)
+    run_core(core, lambda c: c.kin.up_m >= 29.0, 30.0)
+    run_core(core, lambda c: c.kin.up_m <= 20.0, 120.0)
+    t20 = core.time_s
+    run_core(core, lambda c: c.kin.up_m <= 12.0, 30.0)
+    t12 = core.time_s
+    assert (20.0 - 12.0) / (t12 - t20) == pytest.approx(core.params["MPC_Z_V_AUTO_DN"], rel=0.1)
+    run_core(core, lambda c: c.kin.up_m <= 8.0, 30.0)
+    t8 = core.time_s
+    run_core(core, lambda c: c.kin.up_m <= 2.0, 30.0)
+    assert 6.0 / (core.time_s - t8) == pytest.approx(core.params["MPC_LAND_SPEED"], rel=0.1)
+
+
 def test_mission_without_rtl_or_land_holds_in_place() -> None:
     core = ready_core()
     _fly_mission(core, square_mission(side_m=30.0, rtl=False))
@@ -262,8 +278,11 @@ def test_energy_over_a_known_path_matches_the_planner_model() -> None:
                  waypoint(2, 0.0, 400.0, 20.0), command_item(3, mavlink.MAV_CMD_NAV_LAND)]
         _fly_mission(core, items)
         run_core(core, lambda c: c.landed and c.mission_finished, 400.0)
-        planned = (vertical_energy_wh(energy, 20.0) + horizontal_energy_wh(energy, 400.0, 5.0)
-                   + vertical_energy_wh(energy, -20.0))
+        # As on PX4, and not in the planner's model: the take-off climbs at MPC_TKO_SPEED
+        # (1.5 m/s), the landing goes at MPC_LAND_SPEED (0.7 m/s) for its last MPC_LAND_ALT1.
+        planned = (power_w(energy, 0.0, 1.5) * (20.0 / 1.5) / 3600.0
+                   + horizontal_energy_wh(energy, 400.0, 5.0) + vertical_energy_wh(energy, -10.0)
+                   + power_w(energy, 0.0, -0.7) * (10.0 / 0.7) / 3600.0)
         assert core.battery.consumed_wh == pytest.approx(planned * scale, rel=0.03)
 
 
