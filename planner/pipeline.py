@@ -37,6 +37,7 @@ from planner.swaths import Edges, edge_directions_deg, generate_swaths, sweep_st
 
 Progress = Callable[[str, int, int], None]
 COVERAGE_TARGET = 0.995
+EDGE_SLACK_M = 0.5  # see the lane placement in `plan_yard`
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,9 @@ def plan_yard(yard: Yard, options: PlanOptions = PlanOptions(), progress: Progre
     if o.margin_m >= fw / 2:
         warnings.append(f"margin {o.margin_m} m is at least half the footprint width ({fw / 2:.1f} m): "
                         "the edges of the free area will not be fully covered")
-    edge_offset = float(np.clip(fw / 2 - o.margin_m, 0.05 * spacing, spacing / 2))
+    # The outermost lanes' footprints reach EDGE_SLACK_M past the free area's edge, so that an
+    # autopilot's cross-track error (PX4 SIH: up to half a metre) leaves no strip unseen.
+    edge_offset = float(np.clip(fw / 2 - o.margin_m - EDGE_SLACK_M, 0.05 * spacing, spacing / 2))
     if not yard.dock_given:
         warnings.append("no dock given: using the yard boundary point nearest the yard's centroid")
 

@@ -27,16 +27,6 @@ from tests.px4.mavlink_tools import AUTO_LAND, AUTO_MISSION, AUTO_RTL, Recorder,
 pytestmark = pytest.mark.timeout(900)
 
 
-def yard_dir(tmp_path, width_m: float, height_m: float, battery_wh: float):
-    """Like `plan_dir`, for a `width_m` × `height_m` test yard: smaller yards keep the slower
-    PX4 tests short."""
-    plan = plan_yard(parse_yard(small_yard_geojson(width_m, height_m)),
-                     PlanOptions(battery=Battery(battery_wh, 0.25)))
-    outdir = tmp_path / "plan"
-    write_plan(outdir, plan)
-    return outdir, read_plan(outdir / "plan.json")
-
-
 def covered(plan, record, outdir) -> float:
     """`track_coverage` of PX4's recorded track, which is kept in the outputs to look at."""
     record.save(outdir / "px4-track.jsonl")
@@ -58,9 +48,10 @@ async def test_three_sortie_plan_covers_the_yard_with_recharges(px4_start, tmp_p
     outdir, plan = plan_dir(tmp_path, 5.0)
     assert len(plan.sorties) == 3
     lon, lat = plan.yard.dock_lonlat
-    # A pack that holds what the plan expects (SIH's default one empties half of itself in a
-    # minute and then stops: docs/px4.md).
-    px4 = px4_start(lat, lon, **sim_battery(plan))
+    # A pack that holds what the plan expects at PX4's own pace, about 1.4× the plan's time
+    # per path (SIH's default battery empties half of itself in a minute and then stops:
+    # docs/px4.md; a tighter one is the next tests' business).
+    px4 = px4_start(lat, lon, **sim_battery(plan, 1 / 1.5))
     with Recorder(px4) as rec:
         result = await fly(px4, outdir)
         record = rec.snapshot()
@@ -134,8 +125,7 @@ def sim_battery(plan, faster: float = 1.0) -> dict[str, float]:
 
 
 async def test_battery_draining_faster_returns_before_px4s_failsafe(px4_start, tmp_path):
-    outdir, plan = yard_dir(tmp_path, 60.0, 40.0, 5.0)
-    assert len(plan.sorties) >= 2
+    outdir, plan = plan_dir(tmp_path, 5.0)
     lon, lat = plan.yard.dock_lonlat
     # 1.3×: with PX4's own pace (about 1.4× the plan's time per path) the pack then holds about
     # half of what the plan expects, and every swath still fits a full charge.
@@ -164,7 +154,7 @@ async def test_battery_draining_faster_returns_before_px4s_failsafe(px4_start, t
 
 
 async def test_sigkill_mid_sortie_then_restart_follows_px4_to_the_end(px4_start, tmp_path):
-    outdir, plan = yard_dir(tmp_path, 60.0, 40.0, 5.0)
+    outdir, plan = plan_dir(tmp_path, 20.0)  # one long sortie
     lon, lat = plan.yard.dock_lonlat
     px4 = px4_start(lat, lon, **sim_battery(plan))
     with Recorder(px4) as rec:
@@ -189,7 +179,7 @@ async def test_sigkill_mid_sortie_then_restart_follows_px4_to_the_end(px4_start,
 
 async def test_ten_second_link_loss_mid_sortie(px4_start, tmp_path):
     # One sortie long enough that PX4 is still in it when the 10 s (50 s of vehicle time) end.
-    outdir, plan = yard_dir(tmp_path, 60.0, 40.0, 20.0)
+    outdir, plan = plan_dir(tmp_path, 20.0)
     lon, lat = plan.yard.dock_lonlat
     px4 = px4_start(lat, lon, **sim_battery(plan))
     client_port = px4.api_port + 1000  # only the relay sends there, inside PX4's namespace
