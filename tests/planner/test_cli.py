@@ -93,3 +93,10 @@ def test_parser_has_room_for_more_subcommands() -> None:
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     assert "plan" in sub.choices  # type: ignore[union-attr]
+
+
+def test_fly_listens_on_loopback_unless_told_otherwise() -> None:
+    args = build_parser().parse_args(["fly", "out/plan"])
+    assert args.connect == "udpin://127.0.0.1:14540"
+    args = build_parser().parse_args(["fly", "out/plan", "--connect", "udpin://0.0.0.0:14540"])
+    assert args.connect == "udpin://0.0.0.0:14540"
