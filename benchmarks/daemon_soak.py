@@ -15,10 +15,12 @@ first pass; from then on RSS should only swing with the snapshots (a 1,000-produ
 gives the freed heap back to the OS afterwards). Growth is therefore measured between the
 floors RSS returns to between snapshots, each the minimum over a window of 1,000 frames
 (~3 snapshots): the last window's floor minus the floor of the window after the first pass.
-The peak holds the snapshots' transient. Targets (the issue's): growth < 20 MB, peak < 400 MB
+The peak holds the snapshots' transient. Targets: growth < 20 MB, peak < 400 MB
 with 1,000 products. The swing (max − min after the first pass) is printed too.
 
     .venv/bin/python benchmarks/daemon_soak.py [--frames 10000] [--products 1000]
+
+It prints the table and writes it to benchmarks/results/daemon_soak.md.
 """
 
 from __future__ import annotations
@@ -40,7 +42,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from scanner.daemon import Daemon, DaemonConfig, make_core, write_twin  # noqa: E402
+from benchmarks.results_io import Report, results_path  # noqa: E402
+from scanner.daemon import Daemon, make_core, write_twin  # noqa: E402
+from scanner.daemon_config import CoreConfig, DaemonConfig, MavlinkConfig, OutputConfig  # noqa: E402
 from scanner.mavlink_io import import_mavutil  # noqa: E402
 from tests.scanner.synth import TagSpec, background, draw_tag  # noqa: E402
 
@@ -137,17 +141,17 @@ async def soak(frames: int, products: int, snapshot_s: float, out: Path) -> dict
     mission = {"lane": 0}
     source = SweepSource(canvas, frames, mission, ready=lambda: daemon.tracker.state.in_air)
     port = free_udp_port()
-    core = make_core(argparse.Namespace(tag_size_m=0.20, tau_px=15.0, tau_m=None, id_pattern=None,
-                                        hfov_deg=None, source=str(out)), None)
+    config = DaemonConfig(OutputConfig(out, snapshot_s=snapshot_s, status_s=1.0),
+                          mavlink=MavlinkConfig(url=f"udpin://127.0.0.1:{port}"),
+                          core=CoreConfig(tag_size_m=0.20, tau_px=15.0))
+    core = make_core(config.core, None, source.description)
     samples: list[tuple[int, float]] = []
     first_pass = len(source.path)
 
     def on_status(_line: str) -> None:
         samples.append((daemon.state.counters.frames_processed, rss_mb()))
 
-    daemon = Daemon(DaemonConfig(out=out, snapshot_s=snapshot_s, status_s=1.0, source_uri="synthetic"),
-                    source, core, write_twin=write_twin, mavlink_url=f"udpin://127.0.0.1:{port}",
-                    on_status=on_status)
+    daemon = Daemon(config, source, core, write_twin=write_twin, on_status=on_status)
     stop = threading.Event()
     sender = threading.Thread(target=play_vehicle, args=(port, mission, stop), daemon=True)
     sender.start()
@@ -187,24 +191,38 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=10_000)
     ap.add_argument("--products", type=int, default=1_000)
     ap.add_argument("--snapshot-s", type=float, default=5.0)
+    ap.add_argument("--results", type=Path, default=results_path("daemon_soak"),
+                    help="the Markdown results (default benchmarks/results/daemon_soak.md)")
     args = ap.parse_args()
+    out = Report("daemon_soak", "Daemon soak (`benchmarks/daemon_soak.py`)", [
+        f"The real daemon (`scanner.daemon.Daemon`, real scanner core on one OpenCV thread as `yard-scan run` sets "
+        f"it, the MAVLink reader on 127.0.0.1, snapshots every {args.snapshot_s:g} s, the status line) on a "
+        f"synthetic sweep over {args.products} tagged products: {FRAME_W}×{FRAME_H} frames cropped lane by lane "
+        f"from one canvas, {STEP_PX} px per frame, {args.frames} frames.",
+        "A pymavlink sender on 127.0.0.1 plays the vehicle (armed, in the air, MISSION_CURRENT = lane) at 50 Hz.",
+        f"RSS (VmRSS of the whole process) sampled every second; growth is between the floors RSS returns to "
+        f"between snapshots (minimum over {WINDOW_FRAMES} frames), the peak holds the snapshots' transient.",
+    ], path=args.results)
     cv2.setNumThreads(1)  # as `yard-scan run` runs the core
     with tempfile.TemporaryDirectory() as tmp:
         r = asyncio.run(soak(args.frames, args.products, args.snapshot_s, Path(tmp) / "twin.json"))
     growth_ok = r["growth_mb"] < 20.0
     total_ok = r["rss_peak_mb"] < 400.0
-    print("| metric | value | target |")
-    print("|---|---|---|")
-    print(f"| frames processed | {r['frames_processed']:.0f} (first pass {r['first_pass_frames']:.0f}) | ≥ 10,000 |")
-    print(f"| products / relations in the twin | {r['products']:.0f} / {r['relations']:.0f} | {args.products} products |")
-    print(f"| throughput | {r['fps']:.1f} fps ({r['wall_s']:.0f} s, 1280×720) | |")
-    print(f"| RSS at start / end | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} MB | |")
-    print(f"| RSS (MB) by frames processed | {r['trajectory']} | |")
-    print(f"| RSS floor, {WINDOW_FRAMES} frames after the first pass / last {WINDOW_FRAMES} frames | "
-          f"{r['rss_warm_mb']:.0f} / {r['rss_last_mb']:.0f} MB | |")
-    print(f"| RSS growth after the first pass | {r['growth_mb']:+.1f} MB | < 20 MB {'✓' if growth_ok else '✗'} |")
-    print(f"| RSS swing after the first pass (snapshots) | {r['swing_mb']:.0f} MB | |")
-    print(f"| RSS peak | {r['rss_peak_mb']:.0f} MB | < 400 MB {'✓' if total_ok else '✗'} |")
+    out.print("| metric | value | target |")
+    out.print("|---|---|---|")
+    out.print(f"| frames processed | {r['frames_processed']:.0f} (first pass {r['first_pass_frames']:.0f}) "
+              "| ≥ 10,000 |")
+    out.print(f"| products / relations in the twin | {r['products']:.0f} / {r['relations']:.0f} "
+              f"| {args.products} products |")
+    out.print(f"| throughput | {r['fps']:.1f} fps ({r['wall_s']:.0f} s, 1280×720) | |")
+    out.print(f"| RSS at start / end | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} MB | |")
+    out.print(f"| RSS (MB) by frames processed | {r['trajectory']} | |")
+    out.print(f"| RSS floor, {WINDOW_FRAMES} frames after the first pass / last {WINDOW_FRAMES} frames | "
+              f"{r['rss_warm_mb']:.0f} / {r['rss_last_mb']:.0f} MB | |")
+    out.print(f"| RSS growth after the first pass | {r['growth_mb']:+.1f} MB | < 20 MB {'✓' if growth_ok else '✗'} |")
+    out.print(f"| RSS swing after the first pass (snapshots) | {r['swing_mb']:.0f} MB | |")
+    out.print(f"| RSS peak | {r['rss_peak_mb']:.0f} MB | < 400 MB {'✓' if total_ok else '✗'} |")
+    out.write()
     return 0 if growth_ok and total_ok and r["frames_processed"] >= min(args.frames, 10_000) else 1
 
 

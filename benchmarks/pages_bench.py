@@ -22,10 +22,8 @@ what to show; else the first yard and the most interesting product of its queue)
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import math
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -37,6 +35,7 @@ from urllib.parse import quote
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.results_io import header, load_average, results_path, write_results
 from tests.warehouse.browser import launch, reason_chromium_missing
 from tests.warehouse.pages_fixtures import (
     make_app,
@@ -48,7 +47,7 @@ from tests.warehouse.twins import Flight, grid_positions
 
 TARGET_MS = 1500.0
 TARGET_BYTES = 1_000_000
-RESULTS = ROOT / "benchmarks" / "results" / "pages_bench.md"
+RESULTS = results_path("pages_bench")
 VIEWPORT = {"width": 1280, "height": 800}
 
 
@@ -118,6 +117,8 @@ def benchmark(args: argparse.Namespace) -> int:
     if missing:
         print(f"cannot run: {missing}", file=sys.stderr)
         return 2
+    load_start = load_average()
+    t_run = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="pages-bench-") as tmp:
         work = Path(tmp)
         t0 = time.perf_counter()
@@ -151,12 +152,14 @@ def benchmark(args: argparse.Namespace) -> int:
         print(f"  {name:<40} {enc / 1000:8.1f} kB gzip {dec / 1000:8.1f} kB")
     load = os.getloadavg()[0]
     print(f"load average   {load:.2f} (1 min) on {os.cpu_count()} CPUs")
-    write_results(n_prod, n_rel, drawn, ttfb, transferred, decoded, files, ok_time and ok_bytes, args.runs, load)
+    write_report(n_prod, n_rel, drawn, ttfb, transferred, decoded, files, ok_time and ok_bytes, args.runs,
+                 load_start, time.perf_counter() - t_run)
     return 0 if ok_time and ok_bytes else 1
 
 
-def write_results(n_prod: int, n_rel: int, drawn: list[float], ttfb: list[float], transferred: int, decoded: int,
-                  files: list[tuple[str, int, int]], ok: bool, runs: int, load: float) -> None:
+def write_report(n_prod: int, n_rel: int, drawn: list[float], ttfb: list[float], transferred: int, decoded: int,
+                 files: list[tuple[str, int, int]], ok: bool, runs: int, load_start: tuple[float, float, float],
+                 elapsed_s: float) -> None:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
@@ -164,16 +167,12 @@ def write_results(n_prod: int, n_rel: int, drawn: list[float], ttfb: list[float]
         version = browser.version
         browser.close()
     rows = "\n".join(f"| `{name.split('?')[0]}` | {enc / 1000:.1f} | {dec / 1000:.1f} |" for name, enc, dec in files)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(f"""# Pages benchmark (`benchmarks/pages_bench.py`)
-
-Date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')} · {platform.system()} {platform.release()}
-{platform.machine()} · os.cpu_count() = {os.cpu_count()} · Python {platform.python_version()} · Chromium {version}
-(headless, system binary) · uvicorn on 127.0.0.1 · SQLite (WAL) · viewport 1280×800 · each run in a fresh
-browser context (cold cache), after one warm-up run. The machine's 1-minute load average at the end: {load:.2f}
-(the server and Chromium share its {os.cpu_count()} CPUs with whatever else runs).
-
-The yard page `/yards/{{id}}` of a yard with **{n_prod} products and {n_rel} relations**
+    top = header("Pages benchmark (`benchmarks/pages_bench.py`)", [
+        f"Chromium {version} (headless, system binary); uvicorn on 127.0.0.1; SQLite (WAL); viewport 1280×800.",
+        "Each run in a fresh browser context (cold cache), after one warm-up run. The server and Chromium share "
+        f"the machine's {os.cpu_count()} CPUs with whatever else runs.",
+    ], load_start=load_start, elapsed_s=elapsed_s)
+    write_results(RESULTS, top + f"""The yard page `/yards/{{id}}` of a yard with **{n_prod} products and {n_rel} relations**
 (`make_twin(Flight(grid_positions({n_prod}), relations_k=2))`): the outline, one marker per product, the trust
 graph, and the product table with all {n_prod} rows, server-rendered.
 
@@ -190,8 +189,7 @@ All runs (ms): {", ".join(f"{v:.0f}" for v in drawn)}. Targets {'met' if ok else
 | file | gzip kB | decoded kB |
 |---|---|---|
 {rows}
-""", encoding="utf-8")
-    print(f"wrote {RESULTS.relative_to(ROOT)}")
+""")
 
 
 # ---------------------------------------------------------------- screenshots

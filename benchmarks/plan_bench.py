@@ -12,7 +12,8 @@ For each case it plans `--seeds` yards (derived dock, default options) and print
 * sorties and coverage.
 
 Targets (issue 2): under 2 s for 100 ha with 20 holes; ratio at most 1.15 on the convex
-(0-hole) cases. Run: `make bench` or `.venv/bin/python benchmarks/plan_bench.py`.
+(0-hole) cases. Run: `make bench` or `.venv/bin/python benchmarks/plan_bench.py`; it prints
+the table and writes it to benchmarks/results/plan_bench.md.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.results_io import Report, results_path  # noqa: E402
 from planner.geojson_io import parse_yard  # noqa: E402
 from planner.pipeline import plan_yard  # noqa: E402
 from planner.route import path_length_m  # noqa: E402
@@ -66,24 +68,39 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="random yards per case (default 3)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
+    ap.add_argument("--results", type=Path, default=results_path("plan_bench"),
+                    help="the Markdown results (default benchmarks/results/plan_bench.md)")
     args = ap.parse_args(argv)
     seeds = list(range(1, args.seeds + 1))
+    report = Report("plan_bench", "Planning benchmark (`benchmarks/plan_bench.py`)", [
+        f"Seeded random convex yards (tests/planner/yardgen.py, seeds {seeds[0]}–{seeds[-1]}: {len(seeds)} per case) "
+        "with rectangular buildings, derived dock, default `PlanOptions` (4 px/module, 30 % side overlap, "
+        "77 Wh pack, 5 m/s), in one process.",
+        "*wall* is the elapsed time of `plan_yard` (loading excluded), median and worst over the seeds; *CPU* its "
+        "process time, worst over the seeds (what the run costs on an idle core).",
+        "*ratio* = total flight length of all sorties (dock and recharge legs included) / (free area / spacing), "
+        "mean and worst; *sweep* = the same without the dock and recharge legs, mean.",
+    ], path=args.results)
     rows = []
-    print(f"{'yard':>7} {'holes':>5} {'time s':>7} {'max s':>6} {'cpu s':>6} {'ratio':>6} {'worst':>6} {'sweep':>6} "
-          f"{'sorties':>7} {'cov min':>8}")
+    report.print("| yard | holes | wall, median | wall, worst | CPU, worst | ratio mean | ratio worst | sweep "
+                 "| sorties | coverage min |")
+    report.print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for ha, holes in CASES:
         r = run_case(ha, holes, seeds)
         rows.append(r)
-        print(f"{ha:>5} ha {r['holes_placed']:>5.1f} {r['time_s']:>7.3f} {r['time_max_s']:>6.2f} {r['cpu_max_s']:>6.2f} "
-              f"{r['ratio_mean']:>6.3f} {r['ratio_max']:>6.3f} {r['sweep_ratio_mean']:>6.3f} "
-              f"{r['sorties_mean']:>7.1f} {100 * r['coverage_min']:>7.2f}%", flush=True)
+        placed = f"{holes}" if r["holes_placed"] == holes else f"{r['holes_placed']:.3g} ({holes} asked)"
+        report.print(f"| {ha:g} ha | {placed} | {r['time_s']:.2f} s | {r['time_max_s']:.2f} s | {r['cpu_max_s']:.2f} s "
+                     f"| {r['ratio_mean']:.3f} | {r['ratio_max']:.3f} | {r['sweep_ratio_mean']:.3f} "
+                     f"| {r['sorties_mean']:.1f} | {100 * r['coverage_min']:.2f} % |")
     big = next(r for r in rows if r["ha"] == 100 and r["holes"] == 20)
     convex = [r for r in rows if r["holes"] == 0]
-    print(f"target: 100 ha / 20 holes under 2 s: wall {big['time_max_s']:.2f} s, cpu {big['cpu_max_s']:.2f} s "
-          f"({'met' if big['time_max_s'] < 2 else 'MISSED on wall time'})")
-    print("target: ratio <= 1.15 on convex cases: "
-          + ", ".join(f"{r['ha']:g} ha {r['ratio_max']:.3f}" for r in convex)
-          + f" ({'met' if all(r['ratio_max'] <= 1.15 for r in convex) else 'MISSED'})")
+    report.print()
+    report.print(f"- Target: 100 ha with 20 holes under 2 s: wall {big['time_max_s']:.2f} s, CPU {big['cpu_max_s']:.2f} s "
+                 f"({'met' if big['time_max_s'] < 2 else 'MISSED on wall time'}).")
+    report.print("- Target: ratio ≤ 1.15 on the convex cases, worst of the seeds: "
+                 + ", ".join(f"{r['ha']:g} ha {r['ratio_max']:.3f}" for r in convex)
+                 + f" ({'met' if all(r['ratio_max'] <= 1.15 for r in convex) else 'MISSED'}).")
+    report.write()
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
     return 0

@@ -13,6 +13,8 @@ thread (`cv2.setNumThreads(1)`), as on a busy airframe.
 3. The stream's encode cost: JPEG quality 85 at 1920×1080 and 3840×2160.
 
     .venv/bin/python benchmarks/render_bench.py [--frames 10] [--views 8] [--preset outdoor-98]
+
+It prints the tables and writes them to benchmarks/results/render_bench.md.
 """
 
 from __future__ import annotations
@@ -30,11 +32,12 @@ import zxingcpp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from planner.camera import CameraModel, px_per_module, readable_altitude_m  # noqa: E402
+from benchmarks.results_io import Report, results_path  # noqa: E402
 from planner.geojson_io import load_yard  # noqa: E402
 from sitl.conditions import PRESETS  # noqa: E402
 from sitl.render import Pose, Renderer, project_points  # noqa: E402
 from sitl.scenario import place_products, preset_counts  # noqa: E402
+from yardcore.camera import CameraModel, px_per_module, readable_altitude_m  # noqa: E402
 
 
 def densest_products(scenario, k: int):
@@ -63,22 +66,34 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--preset", default="outdoor-98")
+    ap.add_argument("--results", type=Path, default=results_path("render_bench"),
+                    help="the Markdown results (default benchmarks/results/render_bench.md)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     yard = load_yard(ROOT / "missions" / "demo-yard.geojson")
     env, n = preset_counts(args.preset)
     cam4k = CameraModel()
     alt = readable_altitude_m(cam4k, 0.20, 25, 1.5)
-    print(f"scene: {args.preset} on demo-yard, altitude {alt:.2f} m (readable altitude), one OpenCV thread")
+    out = Report("render_bench", "Camera benchmark (`benchmarks/render_bench.py`)", [
+        f"Scene: the `{args.preset}` placement (seed 1) on missions/demo-yard.geojson, seen from the readable "
+        f"altitude {alt:.2f} m (4 px per module on 1.5 m stacks with the 4K camera) above the densest spot of "
+        "the yard, heading 30°, roll 2°, pitch −1°; OpenCV on one thread (`cv2.setNumThreads(1)`).",
+        f"Render times: median wall / CPU ms (`time.perf_counter` / `time.process_time`) over {args.frames} frames "
+        "(each a new frame index) after one warm-up frame; with the condition's JPEG round trip, and without it "
+        "(`compress=False`, what the stream and the video writer use).",
+        f"Decoding: zxing-cpp on every tag fully in view, `indoor`, {args.views} views, at three image sizes with "
+        "the same field of view.",
+        f"Stream: JPEG encode at quality 85 (CPU ms, median over {args.frames}) after an `indoor` render.",
+    ], path=args.results)
     for environment in ("indoor", "outdoor"):
         scenario = place_products(yard.free_area, n, 1, environment=environment)
         r = Renderer(scenario, cam4k)
         centre = densest_products(scenario, 1)[0]
         pose = Pose(centre.x_m, centre.y_m, alt, 30.0, 2.0, -1.0)
-        print(f"\n4K render, {environment} ground, {len(r.visible_products(pose))} stacks in view "
-              f"(ms per frame, median over {args.frames} frames: wall / CPU)")
-        print("| condition | render (ms) | without JPEG round trip (ms) |")
-        print("|---|---:|---:|")
+        out.print(f"\n4K render, {environment} ground, {len(r.visible_products(pose))} stacks in view "
+                  f"(ms per frame, median over {args.frames} frames: wall / CPU)\n")
+        out.print("| condition | render (ms) | without JPEG round trip (ms) |")
+        out.print("|---|---:|---:|")
         for name, cond in PRESETS.items():
             full = time_ms(lambda i: r.render(pose, cond, frame_index=i), args.frames)
             if cond.jpeg_quality is not None:
@@ -86,13 +101,13 @@ def main() -> int:
                 bare_s = f"{bare[0]:.0f} / {bare[1]:.0f}"
             else:
                 bare_s = "same"
-            print(f"| {name} | {full[0]:.0f} / {full[1]:.0f} | {bare_s} |")
+            out.print(f"| {name} | {full[0]:.0f} / {full[1]:.0f} | {bare_s} |")
 
     scenario = place_products(yard.free_area, n, 1, environment="indoor")
     targets = densest_products(scenario, args.views)
-    print(f"\nzxing-cpp decoding, indoor, tags fully in view, {args.views} views at {alt:.2f} m")
-    print("| image | px/module on 1.5 m stacks | decoded / in view |")
-    print("|---|---:|---:|")
+    out.print(f"\nzxing-cpp decoding, indoor, tags fully in view, {args.views} views at {alt:.2f} m\n")
+    out.print("| image | px/module on 1.5 m stacks | decoded / in view |")
+    out.print("|---|---:|---:|")
     for w, h in ((3840, 2160), (2560, 1440), (1920, 1080)):
         cam = CameraModel(image_w_px=w, image_h_px=h)
         r = Renderer(scenario, cam)
@@ -107,9 +122,9 @@ def main() -> int:
                     total += 1
                     ok += q.id in texts
         ppm = px_per_module(cam, alt, 0.20, 25, 1.5)
-        print(f"| {w}×{h} | {ppm:.1f} | {ok} / {total} ({100 * ok / max(total, 1):.0f} %) |")
+        out.print(f"| {w}×{h} | {ppm:.1f} | {ok} / {total} ({100 * ok / max(total, 1):.0f} %) |")
 
-    print("\nstream JPEG encode (quality 85)")
+    out.print("\nstream JPEG encode (quality 85)\n")
     for w, h in ((1920, 1080), (3840, 2160)):
         r = Renderer(scenario, CameraModel(image_w_px=w, image_h_px=h))
         p = targets[0]
@@ -117,8 +132,9 @@ def main() -> int:
         enc = time_ms(lambda i: cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85]), args.frames)
         rend = time_ms(lambda i: r.render(Pose(p.x_m, p.y_m, alt, 0.0), PRESETS["indoor"], frame_index=i),
                        args.frames)
-        print(f"- {w}×{h}: render {rend[1]:.0f} ms + encode {enc[1]:.0f} ms CPU "
-              f"→ at most {1000 / (rend[1] + enc[1]):.0f} fps on one free core")
+        out.print(f"- {w}×{h}: render {rend[1]:.0f} ms + encode {enc[1]:.0f} ms CPU "
+                  f"→ at most {1000 / (rend[1] + enc[1]):.0f} fps on one free core")
+    out.write()
     return 0
 
 

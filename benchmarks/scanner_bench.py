@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/scanner_bench.py [--frames 6] [--repeats 3] [--json out.json]
 
+It prints the tables and writes them to benchmarks/results/scanner_bench.md.
+
 Ours: the full per-frame path (grey, decode, rings, Algorithm 2, relations, trust-graph
 update) on one core, in the pipeline's default mode (zxing on candidate regions, see
 `scanner.decode.find_tags`); the pass column counts each frame's first decode pass. One
@@ -34,6 +36,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.results_io import Report, results_path  # noqa: E402
 from scanner.graph import TrustGraph  # noqa: E402
 from scanner.model import Detection, Pose, Ring, Tag  # noqa: E402
 from scanner.pipeline import Pipeline, PipelineConfig, relate  # noqa: E402
@@ -148,7 +151,20 @@ def main() -> int:
                     help="tag module sizes (px) of the 1080p sets (default 4 3)")
     ap.add_argument("--no-baseline", action="store_true")
     ap.add_argument("--json", type=Path, help="also write the numbers as JSON here")
+    ap.add_argument("--results", type=Path, default=results_path("scanner_bench"),
+                    help="the Markdown results (default benchmarks/results/scanner_bench.md)")
     args = ap.parse_args()
+    out = Report("scanner_bench", "Scanner benchmark (`benchmarks/scanner_bench.py`)", [
+        f"Composed frames (tests/scanner/synth.py `grid_scene`): 20 tags per frame at random rotations, 70 % ringed; "
+        f"{args.frames} frames per set, timed over {args.repeats} passes, frames in sequence as the daemon sees them.",
+        "Ours: the whole per-frame path (grey, decode, rings, Algorithm 2, relations, trust-graph update) in the "
+        "pipeline's default mode, on one thread (`cv2.setNumThreads(1)`, BLAS/OpenMP threads 1). *CPU* is "
+        "`time.process_time` per frame, *wall* `time.perf_counter`.",
+        "Baseline (the paper's method, on the first 2 frames of each set): grey → Gaussian blur → adaptive threshold "
+        "→ pyzbar on the whole frame, full-frame HoughCircles with the paper's parameters (on a 2× downscaled frame "
+        "for 4K, which flatters it).",
+        "Peak traced memory: a separate, untimed pass over 2 frames under tracemalloc.",
+    ], path=args.results)
 
     sets = {f"4K @ {m:g} px/module": frames_for(3840, 2160, m, args.frames) for m in args.module_px_4k}
     sets.update({f"1080p @ {m:g} px/module": frames_for(1920, 1080, m, args.frames) for m in args.module_px_1080})
@@ -176,31 +192,36 @@ def main() -> int:
                 report[name]["baseline"] = run_baseline(frames[:2], 2 if name.startswith("4K") else 1)
         except ImportError as exc:
             baseline_note = f"baseline skipped: pyzbar/libzbar0 unavailable ({exc})"
+        else:
+            from importlib.metadata import version
+
+            baseline_note = f"baseline decoder: pyzbar {version('pyzbar')} on the system's libzbar"
     report["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    print(f"# scanner benchmark (1 core, {args.frames} frames × {args.repeats} passes, 20 tags per frame)\n")
-    print("| frames | method | CPU ms/frame (median) | wall ms (median, p90) | tags found | rings found "
-          "| max pos. err px | speed-up (CPU) |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    out.print("| frames | method | CPU ms/frame (median) | wall ms (median, p90) | tags found | rings found "
+              "| max pos. err px | speed-up (CPU) |")
+    out.print("|---|---|---:|---:|---:|---:|---:|---:|")
     for name in sets:
         o = report[name]["ours"]
         b = report[name].get("baseline")
         ratio = f"{b['median_cpu_ms'] / o['median_cpu_ms']:.0f}×" if b else "–"
-        print(f"| {name} | ours ({', '.join(f'{k}: {v}' for k, v in sorted(o['first_pass'].items()))}) | "
-              f"{o['median_cpu_ms']:.1f} | {o['median_ms']:.1f}, {o['p90_ms']:.1f} | "
-              f"{o['tags_found']}/{o['tags_total']} | {o['rings_found']}/{o['rings_total']} | "
-              f"{o['max_position_error_px']:.2f} | {ratio} |")
+        out.print(f"| {name} | ours ({', '.join(f'{k}: {v}' for k, v in sorted(o['first_pass'].items()))}) | "
+                  f"{o['median_cpu_ms']:.1f} | {o['median_ms']:.1f}, {o['p90_ms']:.1f} | "
+                  f"{o['tags_found']}/{o['tags_total']} | {o['rings_found']}/{o['rings_total']} | "
+                  f"{o['max_position_error_px']:.2f} | {ratio} |")
         if b:
             hd = f", Hough at 1/{b['hough_downscale']}" if b["hough_downscale"] > 1 else ""
-            print(f"| {name} | paper baseline (pyzbar + full-frame Hough{hd}) | {b['median_cpu_ms']:.0f} | "
-                  f"{b['median_ms']:.0f} | {b['tags_found']}/{b['tags_total']} | "
-                  f"{b['circles_per_frame']:.0f} circles/frame | – | 1× |")
-    print(f"\ngraph update, 100 products, {rels} relation observations: {us:.0f} µs (median)")
+            out.print(f"| {name} | paper baseline (pyzbar + full-frame Hough{hd}) | {b['median_cpu_ms']:.0f} | "
+                      f"{b['median_ms']:.0f} | {b['tags_found']}/{b['tags_total']} | "
+                      f"{b['circles_per_frame']:.0f} circles/frame | – | 1× |")
+    out.print()
+    out.print(f"- graph update, 100 products, {rels} relation observations: {us:.0f} µs (median)")
     for name in sets:
-        print(f"peak traced memory during {name} frames: {report[name]['ours']['peak_traced_mb']:.1f} MB")
-    print(f"max RSS of the benchmark process: {report['max_rss_mb']:.0f} MB")
+        out.print(f"- peak traced memory during {name} frames: {report[name]['ours']['peak_traced_mb']:.1f} MB")
+    out.print(f"- max RSS of the benchmark process: {report['max_rss_mb']:.0f} MB")
     if baseline_note:
-        print(baseline_note)
+        out.condition(baseline_note)
+    out.write()
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
     return 0

@@ -50,13 +50,10 @@ import argparse
 import asyncio
 import contextlib
 import cProfile
-import datetime as dt
 import gc
 import io
 import json
 import math
-import os
-import platform
 import pstats
 import random
 import sqlite3
@@ -78,6 +75,7 @@ import numpy as np
 import sqlalchemy as sa
 from tqdm import tqdm as _tqdm
 
+from benchmarks.results_io import header, load_average, results_path, write_results
 from scanner.twin_io import validate_twin
 from tests.warehouse.pages_fixtures import running_server
 from tests.warehouse.pg import reason_postgres_missing, running_postgres
@@ -90,13 +88,13 @@ from warehouse.tables import flights, products, relations, sightings
 from warehouse.yards import add_yard
 
 DEMO_YARD = ROOT / "missions" / "demo-yard.geojson"
-RESULTS = ROOT / "benchmarks" / "results" / "warehouse_bench.md"
+RESULTS = results_path("warehouse_bench")
 T0_S = 1_765_000_000.0
 DAY_S = 86400.0
 INGEST_TARGET_S = 0.5
 READ_TARGET_MS = 20.0
 API = "/api/v1/yards"
-LOAD: dict[str, float] = {}
+LOAD: dict[str, tuple[float, float, float]] = {}
 
 
 def tqdm(*args: Any, **kw: Any) -> Any:
@@ -686,7 +684,8 @@ def make_daemon_twin(tmp: Path, products: int = 40) -> tuple[Path | None, str]:
             free_udp_port,
             play_vehicle,
         )
-        from scanner.daemon import Daemon, DaemonConfig, make_core, write_twin
+        from scanner.daemon import Daemon, make_core, write_twin
+        from scanner.daemon_config import CoreConfig, DaemonConfig, MavlinkConfig, OutputConfig
     except Exception as exc:  # noqa: BLE001 - any missing piece means: skip with the reason
         return None, f"cannot run the daemon here ({type(exc).__name__}: {exc})"
     import threading
@@ -701,10 +700,10 @@ def make_daemon_twin(tmp: Path, products: int = 40) -> tuple[Path | None, str]:
         source = SweepSource(canvas, 10**9, mission, ready=lambda: holder["d"].tracker.state.in_air)
         source.frames = len(source.path)  # one pass over the yard
         port = free_udp_port()
-        core = make_core(argparse.Namespace(tag_size_m=0.20, tau_px=15.0, tau_m=None, id_pattern=None,
-                                            hfov_deg=None, source=str(out)), None)
-        holder["d"] = Daemon(DaemonConfig(out=out, snapshot_s=30.0, status_s=5.0, source_uri="synthetic"),
-                             source, core, write_twin=write_twin, mavlink_url=f"udpin://127.0.0.1:{port}")
+        config = DaemonConfig(OutputConfig(out, snapshot_s=30.0, status_s=5.0),
+                              mavlink=MavlinkConfig(url=f"udpin://127.0.0.1:{port}"),
+                              core=CoreConfig(tag_size_m=0.20, tau_px=15.0))
+        holder["d"] = Daemon(config, source, make_core(config.core, None, source.description), write_twin=write_twin)
         stop = threading.Event()
         sender = threading.Thread(target=play_vehicle, args=(port, mission, stop), daemon=True)
         sender.start()
@@ -826,7 +825,7 @@ def reads_conditions(conf: Conf, hist: dict[str, Any], history: str, walk_pages:
                  f"flight); the {hist.get('cloned_flights', '?')} in between cloned from the first with "
                  "`INSERT … SELECT` (sightings and flights rows; no twin bodies or flight_relations, which these "
                  "reads do not touch), then `flights_seen` raised to match.")
-    return (f"- Reads: a yard of {hist.get('products', '?')} products with {hist.get('flights', '?')} flights "
+    return (f"Reads: a yard of {hist.get('products', '?')} products with {hist.get('flights', '?')} flights "
             f"({hist.get('sightings', '?')} sightings rows; each flight sights every product, `relations_k=1`, "
             f"{hist.get('relations_per_flight', '?')} relations per flight, {hist.get('yard_relations', '?')} "
             f"current relations in the yard). {built} PostgreSQL then gets `VACUUM (ANALYZE)` (what autovacuum "
@@ -897,36 +896,29 @@ def report(results: dict[str, dict[str, Any]], skipped: dict[str, str], conf: Co
     any_r = results[kinds[0]] if kinds else {}
     ing = any_r.get("ingest", {})
     hist = any_r.get("history", {})
-    lines = [
-        "# Warehouse benchmark",
-        "",
-        f"Made by `benchmarks/warehouse_bench.py{' --quick' if quick else ''}` on "
-        f"{dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}: {os.cpu_count()} cores "
-        f"(os.cpu_count()), {platform.machine()} Linux {platform.release()}, Python {platform.python_version()}, "
-        + ", ".join(results[k]["version"] for k in kinds)
-        + f", SQLAlchemy {sa.__version__}, httpx {httpx.__version__}. Whole run {total_s:.0f} s; "
-        f"load average (1 min) {LOAD['start']:.2f} at the start, {LOAD['end']:.2f} at the end "
-        "(other work on the machine shares its cores).",
-        "",
-        "## Conditions",
-        "",
-        ("- The real app (`create_app`) under uvicorn on 127.0.0.1 in a thread of the benchmark's process; "
+    conditions = [
+        ", ".join(results[k]["version"] for k in kinds) + f", SQLAlchemy {sa.__version__}, httpx {httpx.__version__}"
+        + (" (`--quick`: a smaller yard, fewer requests)." if quick else "."),
+        ("The real app (`create_app`) under uvicorn on 127.0.0.1 in a thread of the benchmark's process; "
          "httpx over loopback HTTP with keep-alive and a bearer token. Client and server share the GIL; "
          "request bodies are encoded before the clock starts. Responses over 2 KiB are gzipped (httpx asks "
          "for it)."),
-        ("- SQLite: a file in a temp dir, WAL, `synchronous=FULL` (the warehouse's settings). PostgreSQL: a "
+        ("SQLite: a file in a temp dir, WAL, `synchronous=FULL` (the warehouse's settings). PostgreSQL: a "
          "throw-away cluster (tests/warehouse/pg.py: fsync off, synchronous_commit off, shared_buffers 32 MB), "
          "psycopg 3."),
-        (f"- Ingest: {conf.ingest_twins} distinct twins (tests/warehouse/twins.py) of {ing.get('products', '?')} "
+        (f"Ingest: {conf.ingest_twins} distinct twins (tests/warehouse/twins.py) of {ing.get('products', '?')} "
          f"products and {ing.get('relations', '?')} relations (`relations_k={conf.ingest_relations_k}`), "
          f"{ing.get('body_mb', math.nan):.2f} MB of JSON each, one hour apart, positions jittered ~1 cm (after "
          "pairing, so relation pairs stay) and 5 products moved 2 m each time; posted in turn to one yard (the "
          "first creates 1,000 products, the others merge into them). Storage alone, `validate_twin` alone and "
          "`json.loads` alone: the same twins, in-process, on a second yard."),
         reads_conditions(conf, hist, history, any_r.get("reads", {}).get("walk_pages", "?")),
-        (f"- Concurrency: {conf.conc_twins} distinct twins of {conf.conc_products} products (own ids, own area "
+        (f"Concurrency: {conf.conc_twins} distinct twins of {conf.conc_products} products (own ids, own area "
          f"and seen area, half to a second yard), each sent twice: {2 * conf.conc_twins} POSTs in flight at once "
          "from one httpx.AsyncClient (shuffled order). Checked through the API afterwards."),
+    ]
+    lines = [
+        header("Warehouse benchmark", conditions, load_start=LOAD["start"], elapsed_s=total_s).rstrip("\n"),
         "",
         "## Results",
         "",
@@ -1040,7 +1032,7 @@ def main(argv: list[str] | None = None) -> int:
         conf = replace(conf, profile=False)
     kinds = ["sqlite", "postgresql"] if args.db == "both" else [args.db]
     t_all = time.perf_counter()
-    LOAD["start"] = os.getloadavg()[0]
+    LOAD["start"] = load_average()
     results: dict[str, dict[str, Any]] = {}
     skipped: dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="warehouse-bench-twin-") as twin_tmp:
@@ -1061,16 +1053,13 @@ def main(argv: list[str] | None = None) -> int:
                     continue
             results[kind] = run_database(kind, conf, args.history, real)
     total = time.perf_counter() - t_all
-    LOAD["end"] = os.getloadavg()[0]
     if not results:
         print("nothing ran")
         return 1
     md = report(results, skipped, conf, args.history, args.quick, total)
     print()
     print(md)
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(md, encoding="utf-8")
-    print(f"wrote {args.results}")
+    write_results(args.results, md)
     return 0
 
 

@@ -23,12 +23,11 @@ from pathlib import Path
 from typing import Any
 
 from planner import cli_fly
-from planner.camera import DEFAULT_HFOV_DEG, CameraModel
-from planner.energy import EnergyModel
-from planner.errors import (InfeasiblePlan, ParameterError, PlanFileError, PlannerError, VehicleUnreachable,
-                            YardError)
-from planner.model import Battery, FeatureUse, Plan, TagSpec
+from planner.errors import InfeasiblePlan, ParameterError, PlanFileError, PlannerError, VehicleUnreachable, YardError
+from planner.model import Battery, FeatureUse, Plan
 from planner.pipeline import PlanOptions
+from yardcore.camera import DEFAULT_HFOV_DEG, CameraModel, TagSpec
+from yardcore.energy import EnergyModel
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_UNREACHABLE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import hashlib
 import signal
 import sys
 import time
@@ -21,8 +22,8 @@ from typing import TYPE_CHECKING, Any
 from tqdm import tqdm
 
 from planner.errors import ParameterError
-from planner.flight_log import FLIGHT_LOG_NAME, FlightLog
 from planner.flight_state import STATE_NAME, FlightStateError, load_state
+from yardcore.flight_log import FLIGHT_LOG_NAME, FlightLog
 
 if TYPE_CHECKING:
     from planner.fly import FlightSummary, FlyOptions, Progress, StopControl
@@ -60,13 +61,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "reported, before arming (default 10)")
     p.add_argument("--dry-run", action="store_true",
                    help="upload, download and compare every sortie; do not arm")
-    # `planner.cli` dispatches on `handler`; `run` is the name the brief promised.
+    # `planner.cli` dispatches on `handler`.
     p.set_defaults(handler=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from planner.fly import FlightAborted, FlightStopped, FlyOptions, StopControl, plan_fingerprint
+    from planner.fly import FlightAborted, FlightStopped, FlyOptions, StopControl
     from planner.plan_io import read_plan
 
     if not 0.0 < args.charge_to <= 1.0:
@@ -100,6 +101,11 @@ def run(args: argparse.Namespace) -> int:
         progress.close()
     print(format_summary(summary, others))
     return 0
+
+
+def plan_fingerprint(plan_path: Path) -> str:
+    """The plan's identity in the flight state: a digest of plan.json as written."""
+    return hashlib.sha256(plan_path.read_bytes()).hexdigest()[:16]
 
 
 def parse_sysid(text: str | None) -> int | None:

@@ -1,7 +1,7 @@
 """How much more (or less) energy the vehicle really draws than the plan's energy model says.
 
 The *consumption scale* is observed battery energy / energy the plan's model counts for the
-progress made along the planned path (`planner.fly.flown_energy_wh`). The flight
+progress made along the planned path (`planner.return_policy.flown_energy_wh`). The flight
 executor multiplies the model by it to estimate the energy needed to return home (the RTL
 decision) and to replan what a cut-short sortie left (`planner.fly`). One function,
 `estimate`, gives it in the air and after the landing, so the two can never disagree.

@@ -36,9 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from planner.atomic_io import write_json_atomic
 from planner.errors import PlanFileError
 from planner.model import Route, Sortie, Waypoint
+from yardcore.atomic_io import write_json_atomic
 
 SCHEMA = "yardscan.flight-state/1"
 STATE_NAME = "flight-state.json"

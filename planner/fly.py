@@ -9,35 +9,36 @@
 2. **Upload.** Turn the next sortie into mission items (`planner.mission`: the same items as
    `sortie-NN.plan`, ending with NAV_LAND on the dock after the planned obstacle-free return,
    which is what the planner's energy budget counts — PX4's RTL would first climb to
-   RTL_RETURN_ALT), fit them to MIS_DIST_1WP (see `fit_first_waypoint`), upload them with
-   MissionRaw, download them again and compare.
-3. **Fly.** Arm, start, and follow MISSION_ITEM_REACHED (de-duplicated: PX4 repeats the last
-   one about once a second) and MISSION_CURRENT (which fills the gaps after a link loss). After
-   every reached waypoint the flight state is written atomically (`planner.flight_state`) and
-   a line is appended to `flight-log.jsonl` (`planner.flight_log`).
-4. **Watch the battery.** Compare the plan's own energy count for the progress made
-   (`flown_energy_wh`: climb, planned path to the vehicle, corners) with what the battery
-   reports (its energy counter where the autopilot has one, else the drop of its
-   percentage): `planner.consumption.estimate` turns them, with the
-   prior carried in the flight state, into the consumption scale (`energy_scale`), which
-   scales the estimate of the energy needed to return home from where the vehicle is (PX4's
-   RTL: climb to RTL_RETURN_ALT, straight line home, descend). When the remaining energy
-   falls below that need plus the reserve — and finishing the planned sortie costs more than
-   the RTL and would dip more than `RESERVE_TOLERANCE` into the reserve — command RTL
-   (`return_due`).
+   RTL_RETURN_ALT), fit them to MIS_DIST_1WP (`planner.mission_fit.fit_first_waypoint`),
+   upload them with MissionRaw (`UPLOAD_ATTEMPTS` tries for a transfer that times out, none
+   for a refusal), download them again and compare (`planner.mission_fit.mission_mismatch`).
+3. **Fly.** Arm (`FlyOptions.arm_attempts` tries), start, and follow MISSION_ITEM_REACHED
+   (de-duplicated: PX4 repeats the last one about once a second) and MISSION_CURRENT (which
+   fills the gaps after a link loss), mapped back to the sortie's waypoints
+   (`planner.mission_fit`). After every reached waypoint the flight state is written
+   atomically (`planner.flight_state`) and a line is appended to `flight-log.jsonl`
+   (`yardcore.flight_log`).
+4. **Watch the battery.** At every look at the telemetry, compare the plan's own energy count
+   for the progress made (`planner.return_policy.flown_energy_wh`) with what the battery
+   reports (its energy counter where the autopilot has one, else the drop of its percentage):
+   `planner.consumption.estimate` turns them, with the prior carried in the flight state,
+   into the consumption scale (`energy_scale`). Scaled by it, PX4's RTL from where the vehicle
+   is and the rest of the planned sortie are weighed against the battery and the reserve, and
+   RTL is commanded when `planner.return_policy.return_due` says so.
 5. **Land.** Wait for the landing and the disarm. The same estimate, with the sortie's last
    samples, becomes the prior of the next sortie (`planner.consumption.next_prior`). A sortie
-   cut short (by us, by the operator or by PX4's own failsafe) gets its remainder — from the
-   interrupted swath, backed off by the plan's overlap — replanned into new sorties with the
-   planner's own splitter and the energy model scaled by that estimate (never below ×1).
+   cut short (by us, by the operator or by PX4's own failsafe) gets its remainder
+   (`planner.return_policy.remainder_route`: from the interrupted swath, backed off by the
+   plan's overlap) replanned into new sorties with the planner's own splitter and the energy
+   model scaled by that estimate (never below ×1).
 
 Progress: no sortie is flown that cannot cover new swath, and the executor never loops. A
 replan whose first swath left a full charge less the reserve cannot fly at the estimate
 (with the way there and back) fails with `PackTooSmall` (exit 2), saying the numbers. A sortie
-cut short before covering any new swath (`new_sweep_m`) gets one more try; if the next one
-covers none either, the executor stops: with `ConsumptionUnstable` (exit 1) when both were sent
-home for low battery — they were planned to fit, so the estimate does not describe the
-battery — and with a `VehicleError` otherwise.
+cut short before covering any new swath (`planner.return_policy.new_sweep_m`) gets one more
+try; if the next one covers none either, the executor stops: with `ConsumptionUnstable`
+(exit 1) when both were sent home for low battery — they were planned to fit, so the estimate
+does not describe the battery — and with a `VehicleError` otherwise.
 
 Resuming: when the state file names an active sortie, `Flight.run` first works out what the
 vehicle is doing (flying that mission, returning, or landed) and continues from there.
@@ -45,18 +46,20 @@ vehicle is doing (flying that mission, returning, or landed) and continues from 
 Stopping (`StopControl`): one interrupt finishes the current sortie and stops; a second one
 commands RTL at once, saves the state and stops (`FlightAborted`).
 
-Everything that does not touch the vehicle is a pure function at the top of this module.
+Every decision that does not touch the vehicle is a pure function in `planner.mission_fit` (the
+mission items and PX4's answers about them) or `planner.return_policy` (PX4's energy, the RTL
+decision, what a cut-short sortie leaves); this module holds the asyncio loop around them.
 """
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
-import hashlib
+import functools
 import logging
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -66,46 +69,60 @@ import numpy as np
 from planner import consumption as cons
 from planner import flight_state as fs
 from planner.consumption import ConsumptionEstimate, ConsumptionPrior
-from planner.energy import (
-    EnergyModel, horizontal_energy_wh, hover_energy_wh, power_w, vertical_energy_wh,
-)
 from planner.errors import (
-    ConsumptionUnstable, InfeasiblePlan, PackTooSmall, ParameterError, PlanFileError, PlannerError,
-    UploadRejected, VehicleError,
+    ConsumptionUnstable,
+    InfeasiblePlan,
+    PackTooSmall,
+    ParameterError,
+    PlanFileError,
+    PlannerError,
+    UploadRejected,
+    VehicleError,
 )
-from planner.flight_log import FlightLog
 from planner.flight_state import FlightState, SortieSpec
-from planner.frame import LocalFrame
 from planner.mission import MissionItem, sortie_mission_items
-from planner.model import XY, Plan, Route, Sortie, Waypoint
+from planner.mission_fit import (
+    fit_first_waypoint,
+    fresh_reached,
+    map_items_to_waypoints,
+    mission_fingerprint,
+    mission_mismatch,
+    waypoint_seq,
+)
+from planner.model import XY, Area, Plan, Route, Sortie
 from planner.plan_io import sortie_file_name
-from planner.route import PathFinder
+from planner.return_policy import (
+    LAND_DETECT_S,
+    RESERVE_TOLERANCE,
+    Px4Profile,
+    coverage_done,
+    finish_energy_wh,
+    flown_energy_wh,
+    landing_reserve,
+    last_full_swath,
+    new_sweep_m,
+    planned_path_m,
+    remainder_route,
+    remaining_sortie_m,
+    return_due,
+    return_energy_wh,
+    scaled_model,
+    sortie_overhead_wh,
+    split_capacity_wh,
+    swath_runs,
+)
+from planner.route import PathFinder, flyable_area
 from planner.sorties import MIN_PROGRESS_M, FlightProfile, route_of, sortie_energy_wh, split_route
 from planner.vehicle import MISSION_STATE_COMPLETE, Vehicle, VehicleStatus
+from yardcore.energy import EnergyModel, power_w
+from yardcore.flight_log import FlightLog
+from yardcore.retry import Backoff, retry
 
 log = logging.getLogger(__name__)
 
-MAV_CMD_NAV_WAYPOINT = 16
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-POSITIONAL_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF})
-# MAVLink frames that mean the same to PX4 (float vs int coordinates).
-_FRAME_ALIASES = {5: 0, 6: 3, 11: 10}
-
-MIS_DIST_1WP_FILL = 0.8  # inserted transit waypoints are spaced at 80 % of MIS_DIST_1WP
-MAX_APPROACH_M = 2000.0  # a vehicle farther than this from the first waypoint is not at the dock
-# Where the battery reports only its percentage (no energy counter), the RTL decision keeps
-# this much more of the pack in hand: PX4 derives the percentage from the voltage, and on PX4
-# v1.15.4 SIH it ran up to 12 points ahead of the simulated pack in mid-flight.
-PERCENT_ONLY_MARGIN = 0.10
 # PX4's mission transfer times out now and then right after a new MAVSDK instance connects.
 UPLOAD_ATTEMPTS = 3
 AIRBORNE_ALT_M = 0.3  # below this relative altitude an armed vehicle counts as on the ground
-WAYPOINT_MATCH_M = 0.5
-# A sortie that can still finish its planned path home may dip this far (fraction of capacity)
-# into the reserve rather than be cut short just before its end.
-RESERVE_TOLERANCE = 0.02
 
 
 class FlightAborted(PlannerError):
@@ -115,367 +132,6 @@ class FlightAborted(PlannerError):
 class FlightStopped(PlannerError):
     """The operator asked to stop after the current sortie, and it has landed."""
 
-
-# -- pure core ------------------------------------------------------------------------------
-
-
-def fresh_reached(last_seq: int, seqs: Iterable[int]) -> list[int]:
-    """The sequence numbers in `seqs` that move progress forward, in order.
-
-    PX4 repeats MISSION_ITEM_REACHED for the last item about once a second; a repeat, or any
-    seq at or below one already handled, is dropped.
-    """
-    out = []
-    for seq in seqs:
-        if seq > last_seq:
-            out.append(seq)
-            last_seq = seq
-    return out
-
-
-def map_items_to_waypoints(items: Sequence[MissionItem], sortie: Sortie, frame: LocalFrame
-                           ) -> list[int | None]:
-    """For each mission item, the index in `sortie.waypoints` it flies to (None: no waypoint).
-
-    NAV_WAYPOINT items are matched to the sortie's waypoints in order by position, so items the
-    executor inserted (MIS_DIST_1WP transits) map to None.
-    """
-    out: list[int | None] = []
-    nxt = 0
-    for item in items:
-        idx = None
-        if item.command == MAV_CMD_NAV_WAYPOINT:
-            x, y = _item_xy(item, frame)
-            for j in range(nxt, len(sortie.waypoints)):
-                w = sortie.waypoints[j]
-                if math.hypot(w.x_m - x, w.y_m - y) <= WAYPOINT_MATCH_M:
-                    idx, nxt = j, j + 1
-                    break
-        out.append(idx)
-    return out
-
-
-def _item_xy(item: MissionItem, frame: LocalFrame) -> XY:
-    x, y = frame.to_local(item.y / 1e7, item.x / 1e7)
-    return float(x), float(y)
-
-
-def _frame_key(frame: int) -> int:
-    return _FRAME_ALIASES.get(frame, frame)
-
-
-def _close(a: float, b: float) -> bool:
-    if math.isnan(a) or math.isnan(b):
-        return math.isnan(a) and math.isnan(b)
-    return math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-3)
-
-
-def mission_mismatch(sent: Sequence[MissionItem], stored: Sequence[MissionItem]) -> str | None:
-    """Why the mission read back from the vehicle differs from the one sent (None: it matches).
-
-    Coordinates must match exactly (they are integers); floats within float32 rounding. The
-    frame and the position are compared only for items that have a position.
-    """
-    if len(sent) != len(stored):
-        return f"{len(sent)} items sent, {len(stored)} stored"
-    for a, b in zip(sent, stored, strict=True):
-        if a.seq != b.seq or a.command != b.command:
-            return f"item {a.seq}: command {a.command} sent, {b.command} stored at seq {b.seq}"
-        if a.command in POSITIONAL_COMMANDS:
-            if _frame_key(a.frame) != _frame_key(b.frame):
-                return f"item {a.seq}: frame {a.frame} sent, {b.frame} stored"
-            if (a.x, a.y) != (b.x, b.y) or not _close(a.z, b.z):
-                return f"item {a.seq}: position differs"
-        params = ((a.param1, b.param1), (a.param2, b.param2), (a.param3, b.param3),
-                  (a.param4, b.param4))
-        if a.command != MAV_CMD_NAV_RETURN_TO_LAUNCH and not all(_close(p, q) for p, q in params):
-            return f"item {a.seq}: parameters differ"
-    return None
-
-
-def mission_fingerprint(items: Sequence[MissionItem]) -> str:
-    """A digest of what a mission flies, stable across upload/download rounding."""
-    h = hashlib.sha256()
-    for i in items:
-        h.update(f"{i.command}:{i.x}:{i.y}:{round(float(i.z), 1)};".encode())
-    return h.hexdigest()[:16]
-
-
-def fit_first_waypoint(items: Sequence[MissionItem], vehicle_xy: XY, frame: LocalFrame,
-                       max_dist_m: float | None) -> tuple[list[MissionItem], int]:
-    """Make the mission pass PX4's MIS_DIST_1WP check from where the vehicle stands.
-
-    PX4 refuses to start a mission whose first waypoint lies farther than MIS_DIST_1WP from
-    the vehicle. If it does, the takeoff is moved to the vehicle's position and transit
-    waypoints at the first waypoint's altitude are inserted on the straight line towards it,
-    spaced at 80 % of MIS_DIST_1WP. Returns the new items (renumbered) and how many were
-    inserted. Raises `VehicleError` if the vehicle is farther than `MAX_APPROACH_M`.
-    """
-    items = list(items)
-    if not max_dist_m or max_dist_m <= 0:
-        return items, 0
-    first = next((k for k, i in enumerate(items) if i.command == MAV_CMD_NAV_WAYPOINT), None)
-    if first is None:
-        return items, 0
-    fx, fy = _item_xy(items[first], frame)
-    dist_m = math.hypot(fx - vehicle_xy[0], fy - vehicle_xy[1])
-    if dist_m <= max_dist_m:
-        return items, 0
-    if dist_m > MAX_APPROACH_M:
-        raise VehicleError(f"the vehicle is {dist_m:.0f} m from the sortie's first waypoint "
-                           f"(MIS_DIST_1WP {max_dist_m:.0f} m): is it at the dock?")
-    n = math.ceil(dist_m / (max_dist_m * MIS_DIST_1WP_FILL)) - 1
-    lon, lat = frame.to_wgs84(vehicle_xy[0], vehicle_xy[1])
-    vx, vy = round(float(lat) * 1e7), round(float(lon) * 1e7)
-    inserted = []
-    for k in range(1, n + 1):
-        t = k / (n + 1)
-        ilon, ilat = frame.to_wgs84(vehicle_xy[0] + (fx - vehicle_xy[0]) * t,
-                                    vehicle_xy[1] + (fy - vehicle_xy[1]) * t)
-        inserted.append(dataclasses.replace(items[first], x=round(float(ilat) * 1e7),
-                                            y=round(float(ilon) * 1e7)))
-    out = []
-    for k, item in enumerate(items):
-        if k == first:
-            out.extend(inserted)
-        if item.command == MAV_CMD_NAV_TAKEOFF:
-            item = dataclasses.replace(item, x=vx, y=vy)
-        out.append(item)
-    return [dataclasses.replace(i, seq=s) for s, i in enumerate(out)], n
-
-
-@dataclass(frozen=True)
-class Px4Profile:
-    """How PX4 takes off, comes home on RTL and lands, beyond what the plan's model counts.
-
-    Measured on PX4 v1.15.4 SIH. Take-off: the vehicle leaves the ground about 4 s after
-    arming and climbs at MPC_TKO_SPEED (6.6 m took 6 s), 10 s in all against 2.2 s at the
-    model's climb rate. RTL (an 84 m return from 6.6 m, RTL_RETURN_ALT 10 m): 47 s from the
-    command to the disarm, against 25 s at the model's rates: PX4 first stops and turns home
-    (about 5 s before the straight line starts) and stops again over home (2 s); below
-    MPC_LAND_ALT1 it descends at MPC_LAND_SPEED (10 m took 15 s); after touch-down its land
-    detector needs about 4 s, then it waits COM_DISARM_LAND before disarming. A battery that
-    drains in time (PX4 SIH's) pays for all of it, a real pack at least for the hovering part;
-    every sortie's take-off and landing go the same way.
-    """
-
-    return_alt_m: float = 30.0  # RTL_RETURN_ALT
-    land_speed_m_s: float = 0.7  # MPC_LAND_SPEED
-    slow_below_m: float = 10.0  # MPC_LAND_ALT1
-    takeoff_speed_m_s: float = 1.5  # MPC_TKO_SPEED
-    spool_s: float = 4.0  # from arming to leaving the ground
-    turn_s: float = 7.0  # stop and turn home, stop over home
-    disarm_s: float = 6.0  # the land detector, then COM_DISARM_LAND (2 s by default)
-
-    def __post_init__(self) -> None:
-        if not (self.return_alt_m >= 0 and self.land_speed_m_s > 0 and self.slow_below_m >= 0
-                and self.takeoff_speed_m_s > 0 and self.spool_s >= 0 and self.turn_s >= 0
-                and self.disarm_s >= 0):
-            raise ValueError(f"a PX4 profile needs non-negative values and speeds, got {self}")
-
-
-LAND_DETECT_S = 4.0  # PX4's land detector, before COM_DISARM_LAND starts counting
-
-
-def takeoff_energy_wh(model: EnergyModel, altitude_m: float, profile: Px4Profile) -> float:
-    """Energy from arming to `altitude_m` as PX4 takes off: spooling up, hovering-equivalent,
-    then the climb at `takeoff_speed_m_s`."""
-    climb_m = max(altitude_m, 0.0)
-    climb_wh = power_w(model, 0.0, profile.takeoff_speed_m_s) * climb_m / \
-        profile.takeoff_speed_m_s / 3600.0
-    return hover_energy_wh(model, profile.spool_s) + climb_wh
-
-
-def landing_energy_wh(model: EnergyModel, altitude_m: float, profile: Px4Profile) -> float:
-    """Energy to land from `altitude_m` as PX4 does: at the model's descent rate down to
-    `slow_below_m`, then at `land_speed_m_s`, then hovering-equivalent until the disarm."""
-    slow_m = min(max(altitude_m, 0.0), profile.slow_below_m)
-    slow_wh = power_w(model, 0.0, -profile.land_speed_m_s) * slow_m / profile.land_speed_m_s / 3600.0
-    return (vertical_energy_wh(model, -(max(altitude_m, 0.0) - slow_m)) + slow_wh
-            + hover_energy_wh(model, profile.disarm_s))
-
-
-def sortie_overhead_wh(model: EnergyModel, altitude_m: float, profile: Px4Profile) -> float:
-    """What PX4's take-off and landing cost beyond the planner's climb and descent."""
-    return (takeoff_energy_wh(model, altitude_m, profile) - vertical_energy_wh(model, altitude_m)
-            + landing_energy_wh(model, altitude_m, profile)
-            - vertical_energy_wh(model, -altitude_m))
-
-
-def return_energy_wh(model: EnergyModel, distance_m: float, altitude_m: float,
-                     speed_m_s: float, profile: Px4Profile = Px4Profile()) -> float:
-    """Energy for PX4's RTL from here, to the disarm: stop and turn, climb to RTL_RETURN_ALT if
-    lower, fly home in a straight line, land (`landing_energy_wh`)."""
-    climb_m = max(profile.return_alt_m - altitude_m, 0.0)
-    cruise_alt_m = max(altitude_m, profile.return_alt_m)
-    return (hover_energy_wh(model, profile.turn_s) + vertical_energy_wh(model, climb_m)
-            + horizontal_energy_wh(model, distance_m, speed_m_s)
-            + landing_energy_wh(model, cruise_alt_m, profile))
-
-
-def return_due(remaining_wh: float, need_wh: float, reserve_wh: float, finish_wh: float,
-               return_wh: float, tolerance_wh: float) -> bool:
-    """Whether to cut the sortie short and command RTL now.
-
-    * `remaining_wh` — what the battery holds; `reserve_wh` — what must be left on landing;
-    * `need_wh` — PX4's RTL from here (`return_energy_wh`, scaled) plus what is spent until
-      the next look at the telemetry; `return_wh` — the RTL alone;
-    * `finish_wh` — the rest of the sortie as planned: its path ends on the dock;
-    * `tolerance_wh` — how far finishing may dip into the reserve (`RESERVE_TOLERANCE`).
-
-    Returning is due when the RTL no longer fits above the reserve, unless finishing the
-    sortie is the cheaper way home or stays within the tolerance of the reserve: near the
-    end of a sortie, or on a pack so small that PX4's RTL (which first climbs to
-    RTL_RETURN_ALT) costs more than the planned path home, the RTL would leave less energy,
-    not more.
-    """
-    if remaining_wh >= need_wh + reserve_wh:
-        return False
-    if finish_wh <= return_wh:
-        return False
-    return remaining_wh - reserve_wh + tolerance_wh < finish_wh
-
-
-def flown_energy_wh(sortie: Sortie, last_reached: int, xy: XY, profile: FlightProfile,
-                    px4: Px4Profile = Px4Profile()) -> float:
-    """The plan's own count of the energy for flying `sortie` from arming to `xy`, a point past
-    waypoint `last_reached`: PX4's take-off (`takeoff_energy_wh`), then the planned path and
-    its corners at the plan's speed; no landing yet.
-
-    This, not the model integrated over the track, is what the battery's reading is compared
-    with: the comparison then also measures how much slower than planned the vehicle flies
-    (PX4 slows down for every turn of a boustrophedon), which is what the replanned remainder
-    and the return estimate, both counted on planned paths, need to know.
-    """
-    wps = sortie.waypoints
-    path = [wps[0].xy] + [w.xy for w in wps[1: last_reached + 1]] + [xy]
-    m = profile.energy
-    return (sortie_energy_wh(np.array(path, dtype=float), profile)
-            - vertical_energy_wh(m, profile.altitude_m) - vertical_energy_wh(m, -profile.altitude_m)
-            + takeoff_energy_wh(m, profile.altitude_m, px4))
-
-
-def scaled_model(model: EnergyModel, scale: float) -> EnergyModel:
-    """The energy model with every power term multiplied by `scale`."""
-    return dataclasses.replace(model, hover_w=model.hover_w * scale,
-                               drag_w_s2_m2=model.drag_w_s2_m2 * scale,
-                               mass_kg=model.mass_kg * scale)
-
-
-@dataclass(frozen=True)
-class TrackEnergy:
-    """The plan's energy model integrated over the flown track, in vehicle time."""
-
-    modelled_wh: float = 0.0
-    length_m: float = 0.0
-    last: tuple[float, float, float, float] | None = None  # (t_s, x_m, y_m, alt_m)
-
-
-def track_energy(acc: TrackEnergy, model: EnergyModel, t_s: float, xy: XY, alt_m: float,
-                 airborne: bool) -> TrackEnergy:
-    """Add one telemetry sample. Power counts only while airborne (armed or in the air)."""
-    sample = (t_s, xy[0], xy[1], alt_m)
-    if acc.last is None or t_s <= acc.last[0]:
-        return dataclasses.replace(acc, last=sample) if acc.last is None else acc
-    dt = t_s - acc.last[0]
-    d_m = math.hypot(xy[0] - acc.last[1], xy[1] - acc.last[2])
-    if not airborne:
-        return dataclasses.replace(acc, last=sample)
-    wh = power_w(model, d_m / dt, (alt_m - acc.last[3]) / dt) * dt / 3600.0
-    return TrackEnergy(acc.modelled_wh + wh, acc.length_m + d_m, sample)
-
-
-def coverage_done(sortie: Sortie, last_reached: int) -> bool:
-    """Whether only dock legs remain after waypoint `last_reached`."""
-    return all(w.route_index is None and w.kind == "transit"
-               for w in sortie.waypoints[last_reached + 1:])
-
-
-def last_full_swath(sortie: Sortie, last_reached: int) -> int | None:
-    """The last swath whose both ends (or its end after a resume point) were reached."""
-    best = None
-    wps = sortie.waypoints[: last_reached + 1]
-    for a, b in zip(wps, wps[1:]):
-        if a.swath is not None and a.swath == b.swath:
-            best = b.swath
-    return best
-
-
-def new_sweep_m(sortie: Sortie, last_reached: int, stop_xy: XY | None, overlap_m: float) -> float:
-    """Metres of swath this sortie swept that its remainder will not fly again.
-
-    Every sweep leg flown end to end counts whole; on the leg it was flying when it stopped
-    early (at `stop_xy`), what lies beyond `overlap_m` from the leg's start, since the
-    remainder resumes `overlap_m` before the stop (see `remainder_route`).
-    """
-    wps = sortie.waypoints
-    done = wps[: last_reached + 1]
-    total = sum(math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(done, done[1:])
-                if a.swath is not None and a.swath == b.swath)
-    if stop_xy is not None and 0 <= last_reached < len(wps) - 1:
-        a, b = wps[last_reached], wps[last_reached + 1]
-        if a.swath is not None and a.swath == b.swath:
-            start = _back_off(a.xy, b.xy, stop_xy, overlap_m)
-            total += math.hypot(start[0] - a.x_m, start[1] - a.y_m)
-    return total
-
-
-def remainder_route(route: Route, sortie: Sortie, last_reached: int, stop_xy: XY | None,
-                    overlap_m: float) -> Route | None:
-    """The unflown rest of the plan's `route` after a sortie stopped early (None: nothing left).
-
-    The rest starts at the first route waypoint the sortie did not reach. If the leg into it
-    sweeps a swath, the remainder starts on that leg: where the vehicle stopped (`stop_xy`,
-    projected on the leg) backed off by `overlap_m`, or, if the vehicle never flew the leg,
-    at the leg's start.
-    """
-    wps = sortie.waypoints
-    nxt = next((i for i in range(last_reached + 1, len(wps)) if wps[i].route_index is not None),
-               None)
-    if nxt is None:
-        return None
-    r = wps[nxt].route_index
-    assert r is not None
-    if r == 0 or not route.is_sweep_leg(r - 1):
-        return route.tail(r)
-    prev = wps[nxt - 1] if nxt > 0 else None
-    on_leg = prev is not None and prev.swath == wps[nxt].swath and prev.kind == "sweep"
-    leg_start = prev.xy if on_leg else route.waypoints[r - 1].xy
-    if on_leg and nxt - 1 == last_reached and stop_xy is not None:
-        start = _back_off(leg_start, wps[nxt].xy, stop_xy, overlap_m)
-    elif on_leg and nxt - 1 > last_reached and prev.route_index is None:
-        start = prev.xy  # an unreached resume point of an earlier replan
-    else:
-        start = leg_start
-    if math.hypot(start[0] - route.waypoints[r - 1].xy[0],
-                  start[1] - route.waypoints[r - 1].xy[1]) < 1e-6:
-        return route.tail(r - 1)
-    return route.tail(r, start_xy=start)
-
-
-def _back_off(a: XY, b: XY, p: XY, overlap_m: float) -> XY:
-    """The projection of `p` on segment a→b, moved `overlap_m` back towards a (not past it)."""
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    length = math.hypot(dx, dy)
-    if length == 0:
-        return a
-    along = ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length
-    along = min(max(along, 0.0), length) - overlap_m
-    t = max(along, 0.0) / length
-    return (a[0] + dx * t, a[1] + dy * t)
-
-
-def remaining_sortie_m(sortie: Sortie, last_reached: int, xy: XY) -> float:
-    """Horizontal distance left in the sortie from `xy`, through its unreached waypoints."""
-    rest = [w.xy for w in sortie.waypoints[last_reached + 1:]]
-    total, here = 0.0, xy
-    for p in rest:
-        total += math.hypot(p[0] - here[0], p[1] - here[1])
-        here = p
-    return total
-
-
-# -- the imperative shell -------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -491,6 +147,11 @@ class FlyOptions:
     sortie_time_factor: float = 3.0  # a sortie may take this × its planned vehicle time + 300 s
     arm_attempts: int = 3
     retry_s: float = 1.0  # wall seconds between arming or mission upload attempts
+
+    @property
+    def retry_backoff(self) -> Backoff:
+        """The pause between arming or mission upload attempts: `retry_s`, always the same."""
+        return Backoff(self.retry_s, self.retry_s, factor=1.0)
 
 
 @dataclass(frozen=True)
@@ -555,6 +216,27 @@ class FlightSummary:
     reason: str = ""
 
 
+@dataclass(frozen=True)
+class FlownTrack:
+    """The horizontal length of the track flown while airborne, from the vehicle's position
+    samples in vehicle time; a sample no newer than the last one is ignored."""
+
+    length_m: float = 0.0
+    last: tuple[float, float, float, float] | None = None  # (t_s, x_m, y_m, alt_m)
+
+    def extended(self, t_s: float, xy: XY, alt_m: float, airborne: bool) -> FlownTrack:
+        """The track with one more sample; the way to it counts only if `airborne`."""
+        sample = (t_s, xy[0], xy[1], alt_m)
+        if self.last is None:
+            return dataclasses.replace(self, last=sample)
+        if t_s <= self.last[0]:
+            return self
+        if not airborne:
+            return dataclasses.replace(self, last=sample)
+        d_m = math.hypot(xy[0] - self.last[1], xy[1] - self.last[2])
+        return FlownTrack(self.length_m + d_m, sample)
+
+
 @dataclass
 class _SortieRun:
     """What the follow loop learns about the active sortie (not persisted: rebuilt on resume)."""
@@ -564,7 +246,7 @@ class _SortieRun:
     last_seq: int = -1
     airborne: bool = False
     stop_xy: XY | None = None
-    track: TrackEnergy = TrackEnergy()
+    track: FlownTrack = FlownTrack()
     start_vehicle_time_s: float | None = None
     vehicle_step_s: float = 0.0  # vehicle time between two looks at the telemetry
     started_at_s: float = 0.0  # wall time the mission was started (0: resumed, trust all)
@@ -763,19 +445,23 @@ class Flight:
         return items, map_items_to_waypoints(items, spec.sortie, self.frame)
 
     async def _upload_verified(self, items: Sequence[MissionItem]) -> None:
-        for attempt in range(1, UPLOAD_ATTEMPTS + 1):
+        async def upload() -> UploadRejected | None:
             try:
                 await self.vehicle.upload_mission(items)
-                break
-            except UploadRejected:
-                raise
-            except VehicleError as exc:  # a timeout or a busy link: the transfer may go through
-                if attempt == UPLOAD_ATTEMPTS:
-                    raise
-                log.warning("mission upload failed (%s); attempt %d of %d", exc, attempt + 1,
-                            UPLOAD_ATTEMPTS)
-                self.flog.write("upload_retry", attempt=attempt, error=str(exc))
-                await asyncio.sleep(self.options.retry_s)
+            except UploadRejected as exc:  # the vehicle's answer, not a failed transfer
+                return exc
+            return None
+
+        def retrying(failures: int, exc: BaseException) -> None:
+            log.warning("mission upload failed (%s); attempt %d of %d", exc, failures + 1,
+                        UPLOAD_ATTEMPTS)
+            self.flog.write("upload_retry", attempt=failures, error=str(exc))
+
+        # A timeout or a busy link (any other VehicleError): the transfer may go through.
+        rejected = await retry(upload, attempts=UPLOAD_ATTEMPTS, backoff=self.options.retry_backoff,
+                               retry_on=(VehicleError,), on_retry=retrying)
+        if rejected is not None:
+            raise rejected
         stored = await self.vehicle.download_mission()
         why = mission_mismatch(items, stored)
         if why is not None:
@@ -815,15 +501,9 @@ class Flight:
         await self._follow(run)
 
     async def _arm(self) -> None:
-        for attempt in range(1, self.options.arm_attempts + 1):
-            try:
-                await self.vehicle.arm()
-                return
-            except VehicleError as exc:
-                if attempt == self.options.arm_attempts:
-                    raise
-                log.warning("arming failed (%s); retrying", exc)
-                await asyncio.sleep(self.options.retry_s)
+        await retry(self.vehicle.arm, attempts=self.options.arm_attempts,
+                    backoff=self.options.retry_backoff, retry_on=(VehicleError,),
+                    on_retry=lambda _, exc: log.warning("arming failed (%s); retrying", exc))
 
     def _plan_waypoint(self, sortie: Sortie, j: int | None) -> int | None:
         """The index in the plan's route of the sortie's waypoint `j` (None: not a plan point)."""
@@ -918,8 +598,7 @@ class Flight:
             xy = self._xy(s.lat_deg, s.lon_deg)
             prev_alt = run.track.last[3] if run.track.last is not None else 0.0
             airborne = powered and max(s.relative_alt_m, prev_alt) > AIRBORNE_ALT_M
-            run.track = track_energy(run.track, self.plan.energy, s.vehicle_time_s, xy,
-                                     s.relative_alt_m, airborne)
+            run.track = run.track.extended(s.vehicle_time_s, xy, s.relative_alt_m, airborne)
         b = st.battery_remaining
         if powered and b is not None:
             run.lowest_battery = b if run.lowest_battery is None else min(run.lowest_battery, b)
@@ -1041,11 +720,9 @@ class Flight:
         return need, (st.battery_remaining or 0.0) * capacity, self._reserve(run) * capacity
 
     def _reserve(self, run: _SortieRun) -> float:
-        """The fraction of the pack that must be left on landing: the plan's reserve, and
-        `PERCENT_ONLY_MARGIN` more while the battery reports no energy counter. The same for
-        the RTL decision and the replan, so that a replanned sortie is not cut short."""
-        no_counter = run.prev_consumed_wh is None
-        return min(self.plan.battery.reserve + (PERCENT_ONLY_MARGIN if no_counter else 0.0), 0.9)
+        """The fraction of the pack that must be left on landing (`landing_reserve`)."""
+        return landing_reserve(self.plan.battery.reserve,
+                               energy_counter=run.prev_consumed_wh is not None)
 
     def _lookahead_wh(self, run: _SortieRun, scale: float) -> float:
         """Energy spent until the next look at the telemetry, so the check is not late."""
@@ -1054,17 +731,12 @@ class Flight:
 
     def _finish_wh(self, active: fs.ActiveSortie, st: VehicleStatus, xy: XY, scale: float
                    ) -> float:
-        """Energy to fly the rest of the sortie as planned (corners included), then land."""
+        """Energy to fly the rest of the sortie as planned from the vehicle's altitude, then
+        land (`finish_energy_wh`)."""
         model = scaled_model(self.plan.energy, scale)
-        rest = [xy] + [w.xy for w in active.sortie.waypoints[active.last_reached + 1:]]
         profile = FlightProfile(model, self.plan.speed_m_s, max(st.relative_alt_m or 0.0, 0.1),
                                 self.plan.corner_s)
-        # The planner's sortie energy with the take-off climb taken out (we are up already)
-        # and PX4's landing for its descent, as the return estimate counts it.
-        return sortie_energy_wh(np.array(rest, dtype=float), profile) - \
-            vertical_energy_wh(model, profile.altitude_m) - \
-            vertical_energy_wh(model, -profile.altitude_m) + \
-            landing_energy_wh(model, profile.altitude_m, self.px4)
+        return finish_energy_wh(active.sortie.sortie, active.last_reached, xy, profile, self.px4)
 
     def _observed_wh(self, run: _SortieRun, st: VehicleStatus) -> float | None:
         """Energy the battery reports spent on this sortie (counter, else its percentage)."""
@@ -1177,7 +849,7 @@ class Flight:
         self._save(fs.finish_sortie(self.state, used, run.track.length_m, replanned))
         self.flog.write("landing", sortie=active.sortie.number, complete=done,
                         energy_used_wh=_r(used), energy_planned_wh=_r(sortie.energy_wh),
-                        **_estimate_fields(est), energy_track_wh=_r(run.track.modelled_wh),
+                        **_estimate_fields(est),
                         new_sweep_m=round(swept_m, 1),
                         length_m=round(run.track.length_m, 1), battery=st.battery_remaining,
                         vehicle_time_s=st.vehicle_time_s)
@@ -1214,12 +886,12 @@ class Flight:
         model = scaled_model(self.plan.energy, scale)
         plan = self.plan
         if self._finder is None:
-            self._finder = PathFinder(plan.flyable_area)
+            self._finder = PathFinder(self._flyable)
         reserve = self._reserve(run)
         capacity_wh = self._split_capacity_wh(model, reserve)
         try:
-            sorties = split_route(rest, plan.yard.dock_xy, plan.flyable_area, model,
-                                  capacity_wh, reserve, plan.speed_m_s,
+            sorties = split_route(rest, plan.yard.dock_xy, self._flyable, model, capacity_wh,
+                                  reserve, plan.speed_m_s,
                                   plan.altitude_m, plan.overlap_m, corner_s=plan.corner_s,
                                   finder=self._finder)
         except InfeasiblePlan as exc:
@@ -1232,11 +904,15 @@ class Flight:
                            f"{_n(len(sorties), 'sortie')}, energy ×{scale:.2f}")
         return route_of(sorties), tuple(sorties)
 
+    @functools.cached_property
+    def _flyable(self) -> Area:
+        """Where replanned sorties may fly: the plan's free area shrunk by its margin."""
+        return flyable_area(self.plan.yard.free_area, self.plan.margin_m)
+
     def _split_capacity_wh(self, model: EnergyModel, reserve: float) -> float:
-        """The pack as the planner's splitter must see it for `reserve` to be left on landing:
-        less what PX4's take-off and landing cost beyond the splitter's climb and descent."""
-        overhead_wh = sortie_overhead_wh(model, self.plan.altitude_m, self.px4)
-        return max(self.plan.battery.capacity_wh - overhead_wh / (1.0 - reserve), 1e-6)
+        """The pack as the planner's splitter must see it (`split_capacity_wh`)."""
+        return split_capacity_wh(self.plan.battery.capacity_wh, model, self.plan.altitude_m,
+                                 reserve, self.px4)
 
     def _pack_too_small(self, rest: Route, model: EnergyModel, scale: float, reserve: float,
                         why: InfeasiblePlan) -> PackTooSmall:
@@ -1245,11 +921,11 @@ class Flight:
         dock = plan.yard.dock_xy
 
         def split(route: Route, capacity_wh: float, reserve: float) -> list[Sortie]:
-            return split_route(route, dock, plan.flyable_area, model, capacity_wh, reserve,
+            return split_route(route, dock, self._flyable, model, capacity_wh, reserve,
                                plan.speed_m_s, plan.altitude_m, plan.overlap_m,
                                corner_s=plan.corner_s, finder=self._finder)
 
-        for k, swath in enumerate(_swath_runs(rest)):
+        for k, swath in enumerate(swath_runs(rest)):
             try:
                 split(swath, self._split_capacity_wh(model, reserve), reserve)
                 continue
@@ -1286,14 +962,14 @@ class Flight:
         items, seq_map = (onboard, map_items_to_waypoints(onboard, spec.sortie, self.frame)) \
             if matches else self._mission_for(spec)
         run = _SortieRun(items=list(items), seq_map=seq_map,
-                         last_seq=_seq_of(seq_map, active.last_reached),
+                         last_seq=waypoint_seq(seq_map, active.last_reached),
                          prev_consumed_wh=st.battery_consumed_wh)
         if active.start_battery is not None and st.battery_remaining is not None:
             # What was spent before the restart is known only from the percentage.
             run.consumed_wh = max(active.start_battery - st.battery_remaining, 0.0) * \
                 self.plan.battery.capacity_wh
             # The track before the restart was not watched; its planned length stands in.
-            run.track = TrackEnergy(length_m=_path_m(spec.sortie, active.last_reached))
+            run.track = FlownTrack(length_m=planned_path_m(spec.sortie, active.last_reached))
         self.vehicle.take_track()
         airborne = st.armed or st.in_air
         self.progress.note(f"resuming sortie {spec.number}: vehicle "
@@ -1373,38 +1049,6 @@ class Flight:
             wall_time_s=time.monotonic() - self._t0_wall, dry_run=dry_run, reason=reason)
 
 
-def _path_m(sortie: Sortie, last_reached: int) -> float:
-    """Planned horizontal length of the sortie up to its waypoint `last_reached`."""
-    wps = sortie.waypoints[: last_reached + 1]
-    return sum(math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(wps, wps[1:]))
-
-
-def _swath_runs(route: Route) -> list[Route]:
-    """The route's sweep waypoints, one route per run of consecutive waypoints of one swath."""
-    runs: list[list[Waypoint]] = []
-    prev: Waypoint | None = None
-    for w in route.waypoints:
-        if w.swath is None:
-            prev = None
-            continue
-        if prev is not None and prev.swath == w.swath:
-            runs[-1].append(w)
-        else:
-            runs.append([w])
-        prev = w
-    return [Route(tuple(r)) for r in runs]
-
-
-def _seq_of(seq_map: Sequence[int | None], waypoint_index: int) -> int:
-    """The mission seq of the sortie's waypoint `waypoint_index` (-1 if none reached)."""
-    if waypoint_index < 0:
-        return -1
-    for seq, j in enumerate(seq_map):
-        if j == waypoint_index:
-            return seq
-    return -1
-
-
 def _xy_key(xy: XY) -> tuple[int, int]:
     return round(xy[0] * 100), round(xy[1] * 100)
 
@@ -1431,7 +1075,3 @@ def _estimate_fields(est: ConsumptionEstimate) -> dict[str, float | None]:
             "energy_scale_prior": round(est.prior.scale, 3),
             "energy_scale_prior_weight_wh": _r(est.prior.weight_wh),
             "energy_observed_wh": _r(est.observed_wh), "energy_modelled_wh": _r(est.modelled_wh)}
-
-
-def plan_fingerprint(plan_path: Path) -> str:
-    return hashlib.sha256(plan_path.read_bytes()).hexdigest()[:16]

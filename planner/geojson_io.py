@@ -43,8 +43,9 @@ from shapely.ops import nearest_points
 from shapely.validation import explain_validity
 
 from planner.errors import YardError
-from planner.frame import LocalFrame
+from planner.frame import geometry_to_local, geometry_to_wgs84
 from planner.model import Area, FeatureUse, Plan, Yard, area_parts
+from yardcore.geodesy import LocalFrame
 
 log = logging.getLogger(__name__)
 
@@ -135,14 +136,14 @@ def _parse_yard(obj: Any, default_name: str) -> Yard:
 
     minx, miny, maxx, maxy = yard_ll.bounds
     frame = LocalFrame(origin_lat=(miny + maxy) / 2.0, origin_lon=(minx + maxx) / 2.0)
-    yard_m = frame.geometry_to_local(yard_ll)
+    yard_m = geometry_to_local(frame, yard_ll)
     span_m = math.hypot(yard_m.bounds[2] - yard_m.bounds[0], yard_m.bounds[3] - yard_m.bounds[1])
     if span_m > MAX_SPAN_M:
         raise YardError(f"the yard spans {span_m / 1000:.1f} km, over the {MAX_SPAN_M / 1000:.0f} km limit")
     boundary = _valid(shapely.union_all([Polygon(p.exterior) for p in area_parts(yard_m)]))
     holes = [Polygon(r) for p in area_parts(yard_m) for r in p.interiors]
     outline = _outline(boundary, f"{_called(label, props)}, {why_yard}")
-    others = {i: frame.geometry_to_local(a) for i, a in polygons.items() if i != yard_i}
+    others = {i: geometry_to_local(frame, a) for i, a in polygons.items() if i != yard_i}
     obstacles, uses = _take_features(features, yard_i, why_yard + _holes_note(len(holes)), others, docks,
                                      frame, outline)
     obstacles = _clip_obstacles(holes, boundary) + obstacles
@@ -581,21 +582,21 @@ def path_feature_collection(plan: Plan) -> dict[str, Any]:
     feats: list[dict[str, Any]] = [
         {"type": "Feature", "properties": {"role": "yard", "name": y.name, "area_m2": y.area_m2,
                                            "free_area_m2": y.free_area_m2},
-         "geometry": mapping(f.geometry_to_wgs84(y.boundary))},
+         "geometry": mapping(geometry_to_wgs84(f, y.boundary))},
     ]
-    feats += [{"type": "Feature", "properties": {"role": "no-fly"}, "geometry": mapping(f.geometry_to_wgs84(o))}
+    feats += [{"type": "Feature", "properties": {"role": "no-fly"}, "geometry": mapping(geometry_to_wgs84(f, o))}
               for o in y.obstacles]
     feats.append({"type": "Feature", "properties": {"role": "dock", "given": y.dock_given},
-                  "geometry": mapping(f.geometry_to_wgs84(Point(y.dock_xy)))})
+                  "geometry": mapping(geometry_to_wgs84(f, Point(y.dock_xy)))})
     for s in plan.sorties:
         feats.append({"type": "Feature",
                       "properties": {"sortie": s.index, "length_m": round(s.length_m, 2),
                                      "energy_wh": round(s.energy_wh, 3), "duration_s": round(s.duration_s, 1)},
-                      "geometry": mapping(f.geometry_to_wgs84(LineString(s.xy)))})
+                      "geometry": mapping(geometry_to_wgs84(f, LineString(s.xy)))})
     return json.loads(json.dumps({"type": "FeatureCollection", "name": y.name, "features": feats}))
 
 
 def write_path_geojson(path: str | os.PathLike[str], plan: Plan) -> None:
     """Write path.geojson atomically."""
-    from planner.atomic_io import write_json_atomic
+    from yardcore.atomic_io import write_json_atomic
     write_json_atomic(path, path_feature_collection(plan))

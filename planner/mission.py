@@ -27,9 +27,8 @@ from typing import Literal
 # pymavlink to MAVLink 1 before the scanner's reader could ask for MAVLink 2.
 from pymavlink.dialects.v20 import common as mav
 
-from planner.frame import LocalFrame
 from planner.model import XY, Sortie
-
+from yardcore.geodesy import LocalFrame
 
 MISSION_SEQ_OFFSET = 2
 DEFAULT_ACCEPTANCE_RADIUS_M = 1.0

@@ -1,6 +1,6 @@
 """Immutable values passed between the planner's stages.
 
-Every geometry is in the yard's local metric frame (`planner.frame.LocalFrame`, x east,
+Every geometry is in the yard's local metric frame (`yardcore.geodesy.LocalFrame`, x east,
 y north, metres) unless a name says `lat`/`lon`. Points are `(x_m, y_m)` tuples.
 """
 
@@ -13,9 +13,9 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
 
-from planner.camera import CameraModel
-from planner.energy import EnergyModel
-from planner.frame import LocalFrame
+from yardcore.camera import CameraModel, TagSpec
+from yardcore.energy import EnergyModel
+from yardcore.geodesy import LocalFrame
 
 XY = tuple[float, float]
 Area = Polygon | MultiPolygon
@@ -71,15 +71,6 @@ class Yard:
     def dock_lonlat(self) -> tuple[float, float]:
         lon, lat = self.frame.to_wgs84(self.dock_xy[0], self.dock_xy[1])
         return float(lon), float(lat)
-
-
-@dataclass(frozen=True)
-class TagSpec:
-    """The QR tags on the product stacks."""
-
-    size_m: float = 0.20
-    modules: int = 25
-    height_m: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -230,12 +221,6 @@ class Plan:
         Lane spacing and coverage use this one, not the wider footprint on the ground.
         """
         return self.camera.footprint_m(self.altitude_m - self.tag.height_m)
-
-    @property
-    def flyable_area(self) -> Area:
-        """The free area shrunk by the safety margin: where every waypoint and leg lies."""
-        from planner.route import flyable_area  # the stage owns the rule
-        return flyable_area(self.yard.free_area, self.margin_m)
 
     @property
     def length_m(self) -> float:

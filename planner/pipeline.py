@@ -25,15 +25,14 @@ from typing import Callable, Sequence
 import numpy as np
 import shapely
 
-from planner.camera import MIN_PX_PER_MODULE, CameraModel, px_per_module, readable_altitude_m
 from planner.coverage import coverage_ratio, repair_swaths, sweep_legs
-from planner.energy import EnergyModel
 from planner.errors import InfeasiblePlan, ParameterError, YardError
-from planner.model import Area, Battery, Plan, Route, Sortie, Swath, TagSpec, Yard, area_parts
+from planner.model import Area, Battery, Plan, Route, Sortie, Swath, Yard, area_parts
 from planner.route import MAX_BEND_VERTICES, PathFinder, bend_vertices, flyable_area
 from planner.sorties import DEFAULT_CORNER_S, plan_sorties, route_of
 from planner.swaths import Edges, edge_directions_deg, generate_swaths, sweep_stats
-
+from yardcore.camera import MIN_PX_PER_MODULE, CameraModel, TagSpec, px_per_module, readable_altitude_m
+from yardcore.energy import EnergyModel
 
 Progress = Callable[[str, int, int], None]
 COVERAGE_TARGET = 0.995

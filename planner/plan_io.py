@@ -28,13 +28,14 @@ from typing import Any
 import shapely
 from shapely.geometry import mapping, shape
 
-from planner.atomic_io import read_json, write_json_atomic
-from planner.camera import CameraModel, px_per_module
-from planner.energy import EnergyModel
 from planner.errors import PlanFileError
-from planner.frame import LocalFrame
+from planner.frame import geometry_to_local, geometry_to_wgs84
 from planner.mission import MISSION_SEQ_OFFSET
-from planner.model import Battery, Plan, Route, Sortie, TagSpec, Waypoint, Yard, area_parts
+from planner.model import Battery, Plan, Route, Sortie, Waypoint, Yard, area_parts
+from yardcore.atomic_io import read_json, write_json_atomic
+from yardcore.camera import CameraModel, TagSpec, px_per_module
+from yardcore.energy import EnergyModel
+from yardcore.geodesy import LocalFrame
 
 SCHEMA_ID = "yardscan.plan/1"
 PLAN_FILE = "plan.json"
@@ -51,7 +52,7 @@ def _ll(frame: LocalFrame, x: float, y: float) -> dict[str, float]:
 
 
 def _geom_ll(frame: LocalFrame, geom: shapely.Geometry) -> dict[str, Any]:
-    return json.loads(json.dumps(mapping(frame.geometry_to_wgs84(geom))))
+    return json.loads(json.dumps(mapping(geometry_to_wgs84(frame, geom))))
 
 
 def _waypoints(frame: LocalFrame, wps: tuple[Waypoint, ...], alt_m: float | None) -> list[dict[str, Any]]:
@@ -184,8 +185,8 @@ def _validator() -> Any:
 
 def _plan_from_dict(d: dict[str, Any]) -> Plan:
     frame = LocalFrame(d["frame_origin"]["lat"], d["frame_origin"]["lon"])
-    boundary = frame.geometry_to_local(shape(d["yard"]["boundary"]))
-    obstacles = tuple(p for o in d["yard"]["obstacles"] for p in area_parts(frame.geometry_to_local(shape(o))))
+    boundary = geometry_to_local(frame, shape(d["yard"]["boundary"]))
+    obstacles = tuple(p for o in d["yard"]["obstacles"] for p in area_parts(geometry_to_local(frame, shape(o))))
     free = boundary.difference(shapely.union_all(obstacles)) if obstacles else boundary
     dx, dy = frame.to_local(d["dock"]["lon"], d["dock"]["lat"])
     yard = Yard(name=d["yard"]["name"], frame=frame, boundary=boundary, obstacles=obstacles, free_area=free,

@@ -9,10 +9,10 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import PathPatch  # noqa: E402
-from matplotlib.path import Path as MplPath  # noqa: E402
 import numpy as np  # noqa: E402
 import shapely  # noqa: E402
+from matplotlib.patches import PathPatch  # noqa: E402
+from matplotlib.path import Path as MplPath  # noqa: E402
 
 from planner.coverage import sweep_legs  # noqa: E402
 from planner.model import Area, Plan, area_parts  # noqa: E402
@@ -76,5 +76,5 @@ def render_preview(plan: Plan, dpi: int = 110) -> bytes:
 
 def write_preview(path: str | os.PathLike[str], plan: Plan) -> None:
     """Write preview.png atomically."""
-    from planner.atomic_io import write_bytes_atomic
+    from yardcore.atomic_io import write_bytes_atomic
     write_bytes_atomic(path, render_preview(plan))

@@ -21,7 +21,6 @@ from pymavlink.dialects.v20 import common as mav
 from planner.mission import MissionItem
 
 
-
 def _num(v: float) -> float | None:
     return None if isinstance(v, float) and math.isnan(v) else v
 
@@ -72,5 +71,5 @@ def qgc_plan_text(doc: dict[str, Any]) -> str:
 
 def write_qgc_plan(path: str | os.PathLike[str], doc: dict[str, Any]) -> None:
     """Write a .plan document atomically."""
-    from planner.atomic_io import write_text_atomic
+    from yardcore.atomic_io import write_text_atomic
     write_text_atomic(path, qgc_plan_text(doc))

@@ -7,7 +7,7 @@ Energy of one sortie whose horizontal path at altitude is ``xy`` (dock → … �
       + corners(xy) · hover_energy_wh(corner_s)            braking/turning at each corner
       + vertical_energy_wh(−altitude_m)                    descent onto the dock
 
-built on `planner.energy`, the same functions the simulator's battery integrates. A
+built on `yardcore.energy`, the same functions the simulator's battery integrates. A
 *corner* is an interior waypoint where the heading changes by more than `CORNER_MIN_DEG`;
 `corner_s` (default 1 s) is the time lost there, charged at hover power.
 
@@ -22,10 +22,10 @@ from typing import Sequence
 
 import numpy as np
 
-from planner.energy import EnergyModel, horizontal_energy_wh, hover_energy_wh, vertical_duration_s, vertical_energy_wh
 from planner.errors import InfeasiblePlan, ParameterError
 from planner.model import XY, Area, Route, Sortie, Swath, Waypoint
 from planner.route import PathFinder, SwathEnds, entry_point, path_length_m
+from yardcore.energy import EnergyModel, horizontal_energy_wh, hover_energy_wh, vertical_duration_s, vertical_energy_wh
 
 DEFAULT_CORNER_S = 1.0
 CORNER_MIN_DEG = 5.0
@@ -82,7 +82,7 @@ def split_route(route: Route, dock_xy: XY, free_area: Area, energy_model: Energy
       ignored on input.
     * `dock_xy` — the dock in local metres; each sortie climbs there, flies to the nearest
       point of `free_area`, then along shortest paths inside it, and back.
-    * `free_area` — the *flyable* area (free area shrunk by the margin, `Plan.flyable_area`);
+    * `free_area` — the *flyable* area (free area shrunk by the margin, `planner.route.flyable_area`);
       every transit stays inside it. `finder` may pass a prebuilt `PathFinder` for it.
     * `battery_wh`, `reserve` — each sortie spends at most ``battery_wh · (1 − reserve)``.
     * `speed_m_s`, `altitude_m`, `corner_s`, `energy_model` — see `sortie_energy_wh`.

@@ -5,8 +5,9 @@ instance, locks onto one autopilot — the one with MAVLink system id `sysid`, e
 autopilot heard — and yields a `MavsdkVehicle`. Every other system heard on the link (a second
 drone, a GCS, a spoofer) gets one warning per system id and is otherwise ignored. Telemetry
 streams are folded into one plain, immutable `VehicleStatus` snapshot; MISSION_ITEM_REACHED
-sequence numbers are queued raw (with PX4's once-a-second repeats — `planner.fly` de-duplicates
-them). Commands are thin wrappers with a timeout around each call that turn MAVSDK failures into
+sequence numbers are queued raw (with PX4's once-a-second repeats — the executor, `planner.fly`,
+de-duplicates them with `planner.mission_fit.fresh_reached`). Commands are thin wrappers with a
+timeout around each call that turn MAVSDK failures into
 `planner.errors.VehicleError`s.
 
 `Vehicle` is the Protocol the executor depends on, so `planner.fly` can be tested with a fake.
@@ -19,9 +20,12 @@ through `MavlinkDirectAsync`.
 
 Other systems' telemetry: MAVSDK 4.1 keeps one `System` per MAVLink system id, and every plugin
 built on ours (telemetry, mission_raw, action, param, mavlink_direct) only sees messages from that
-system id. The raw streams are filtered by `MavlinkMessage.system_id` once more anyway (it is a
-header field of the message; the fields JSON does not carry it), so a change in MAVSDK cannot let
-another sender's position or MISSION_ITEM_REACHED into `VehicleStatus` or the track.
+system id, but from every component of it. The raw streams are filtered by sender once more
+(`SystemMessages`: `MavlinkMessage.system_id` and `component_id`, header fields of the message
+that the fields JSON does not carry), down to the autopilot itself (component 1, where PX4 also
+publishes what its battery drivers read), so neither another sender nor a companion computer of
+ours can put a position, a MISSION_ITEM_REACHED or a battery state into `VehicleStatus` or the
+track.
 """
 
 from __future__ import annotations
@@ -64,6 +68,8 @@ SYSTEMS_POLL_S = 1.0  # how often the list of systems MAVSDK has heard is looked
 
 # MAVLink MISSION_STATE (MISSION_CURRENT.mission_state), sent by PX4 ≥ 1.14.
 MISSION_STATE_COMPLETE = 5
+# PX4's autopilot always speaks as component 1 of its system.
+MAV_COMP_ID_AUTOPILOT1 = 1
 
 
 @dataclass(frozen=True)
@@ -164,6 +170,48 @@ def from_raw_item(raw: Any) -> MissionItem:
     )
 
 
+class MessageSource(Protocol):
+    """Where raw MAVLink messages come from: MAVSDK's `MavlinkDirectAsync`."""
+
+    def subscribe_message(self, message_name: str) -> AsyncIterator[Any]:
+        """Every message called `message_name` as it arrives: `MavlinkMessage`s, with the
+        sender's `system_id` and the fields as `fields_json`."""
+        ...
+
+
+class SystemMessages:
+    """The raw MAVLink messages of one autopilot: a message from any other system, or from
+    another component of ours (a camera, a companion computer, a second GCS link), is dropped
+    (the first one with a warning) and counted in `foreign_dropped`."""
+
+    def __init__(self, source: MessageSource, system_id: int,
+                 component_id: int = MAV_COMP_ID_AUTOPILOT1) -> None:
+        self._source = source
+        self.system_id = system_id
+        self.component_id = component_id
+        self.foreign_dropped = 0
+
+    async def follow(self, name: str, handler: Callable[[dict[str, Any]], None]) -> None:
+        """Hand the fields of every `name` message from our autopilot to `handler`, until
+        cancelled (or the source ends). Messages whose fields are not JSON are skipped."""
+        async for message in self._source.subscribe_message(name):
+            if (message.system_id, message.component_id) != (self.system_id, self.component_id):
+                # MAVSDK keeps other systems apart, not other components of ours: mission
+                # progress and battery state are the autopilot's word alone.
+                if not self.foreign_dropped:
+                    log.warning("dropped %s from MAVLink system %d component %d (flying system %d "
+                                "component %d)", name, message.system_id, message.component_id,
+                                self.system_id, self.component_id)
+                self.foreign_dropped += 1
+                continue
+            try:
+                fields = json.loads(message.fields_json)
+            except ValueError:
+                log.debug("unparsable %s: %r", name, message.fields_json)
+                continue
+            handler(fields)
+
+
 class MavsdkVehicle:
     """A connected PX4 vehicle. Create it with `connect_vehicle`; it is valid inside that block."""
 
@@ -171,16 +219,20 @@ class MavsdkVehicle:
         self._system = system
         self.system_id = system_id
         self._systems = systems
-        self.foreign_dropped = 0  # raw messages from another system id, dropped
         self._telemetry = TelemetryAsync(system)
         self._mission = MissionRawAsync(system)
         self._action = ActionAsync(system)
         self._param = ParamAsync(system)
-        self._direct = MavlinkDirectAsync(system)
+        self._raw = SystemMessages(MavlinkDirectAsync(system), system_id)
         self._status = VehicleStatus(connected=True, received_monotonic_s=time.monotonic())
         self._reached: deque[int] = deque(maxlen=REACHED_QUEUE_LEN)
         self._track: deque[TrackSample] = deque(maxlen=TRACK_QUEUE_LEN)
         self._changed = asyncio.Event()
+
+    @property
+    def foreign_dropped(self) -> int:
+        """Raw messages from another system id, dropped (`SystemMessages`)."""
+        return self._raw.foreign_dropped
 
     @property
     def other_system_ids(self) -> list[int]:
@@ -224,7 +276,7 @@ class MavsdkVehicle:
                                   ("MISSION_CURRENT", self._on_mission_current),
                                   ("BATTERY_STATUS", self._on_battery_status),
                                   ("GLOBAL_POSITION_INT", self._on_global_position)):
-                tg.create_task(self._follow_raw(name, handler))
+                tg.create_task(self._raw.follow(name, handler))
 
     async def _follow_connection(self) -> None:
         async for connected in self._system.is_connected_state():
@@ -257,22 +309,6 @@ class MavsdkVehicle:
             self._update(home_ok=bool(h.is_home_position_ok),
                          global_position_ok=bool(h.is_global_position_ok),
                          armable=bool(h.is_armable))
-
-    async def _follow_raw(self, name: str, handler: Callable[[dict[str, Any]], None]) -> None:
-        async for message in self._direct.subscribe_message(name):
-            if message.system_id != self.system_id:
-                # MAVSDK 4.1 already delivers only our system's messages here; a safeguard.
-                if not self.foreign_dropped:
-                    log.warning("dropped %s from MAVLink system %d (flying system %d)",
-                                name, message.system_id, self.system_id)
-                self.foreign_dropped += 1
-                continue
-            try:
-                fields = json.loads(message.fields_json)
-            except ValueError:
-                log.debug("unparsable %s: %r", name, message.fields_json)
-                continue
-            handler(fields)
 
     def _on_item_reached(self, fields: dict[str, Any]) -> None:
         self._reached.append(int(fields["seq"]))

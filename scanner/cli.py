@@ -13,16 +13,15 @@ import logging
 import sys
 from typing import Sequence
 
-from planner.camera import DEFAULT_HFOV_DEG, CameraModel
-
-from . import cli_run
-from .decode import DecodeConfig, make_decoder
-from .direction import DEFAULT_TAU_PX
-from .errors import BadImage, BadParameter, BadPayload, BadTwin, ScannerError, SourceError
-from .graph import VERIFY_BELOW, TrustGraph
-from .model import Detection, FrameResult
-from .payload import DEFAULT_ID_PATTERN
-from .pipeline import DEFAULT_NEIGHBOURS, Pipeline, PipelineConfig
+from scanner import cli_run
+from scanner.decode import DecodeConfig, make_decoder
+from scanner.direction import DEFAULT_TAU_PX
+from scanner.errors import BadImage, BadParameter, BadPayload, BadTwin, ScannerError, SourceError
+from scanner.graph import VERIFY_BELOW, TrustGraph
+from scanner.model import Detection, FrameResult
+from scanner.payload import DEFAULT_ID_PATTERN
+from scanner.pipeline import DEFAULT_NEIGHBOURS, Pipeline, PipelineConfig
+from yardcore.camera import DEFAULT_HFOV_DEG, CameraModel
 
 log = logging.getLogger("yard-scan")
 BAD_INPUT = (BadImage, BadParameter, BadPayload, BadTwin, SourceError)
@@ -51,7 +50,7 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, thorough: bool = False) -> PipelineConfig:
-    from .rings import RingConfig
+    from scanner.rings import RingConfig
 
     try:
         camera = CameraModel(args.hfov_deg, args.camera_width_px, args.camera_height_px)
@@ -78,7 +77,7 @@ def result_json(image: str, r: FrameResult) -> dict:
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
-    from .frames_io import read_image
+    from scanner.frames_io import read_image
 
     pipeline = Pipeline(config_from_args(args, thorough=not args.fast), make_decoder(args.decoder))
     failed = 0
@@ -108,9 +107,9 @@ def cmd_detect(args: argparse.Namespace) -> int:
 def cmd_frames(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .frames_io import FrameSource, read_pose_csv
-    from .twin import build_twin, twin_parameters
-    from .twin_io import write_twin
+    from scanner.frames_io import FrameSource, read_pose_csv
+    from scanner.twin import build_twin, twin_parameters
+    from scanner.twin_io import write_twin
 
     config = config_from_args(args)
     pipeline = Pipeline(config, make_decoder(args.decoder))

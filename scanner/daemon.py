@@ -9,8 +9,8 @@ Tasks (all stop when `stop` is set, or when a finite source ends):
   executor's ``flight-log.jsonl``, tailed for sortie numbers and mission-seq → plan-waypoint maps;
 * **processor** — each frame is stamped with the mission state nearest in time to its capture
   (sortie, waypoint, lat/lon/height, heading); the capture time is the read time minus the
-  camera's latency (`video_latency_s`: exposure, encoding and transport, which an IP camera
-  does not report). With `estimate_latency` the daemon learns it from the products
+  camera's latency (`video.latency_s`: exposure, encoding and transport, which an IP camera
+  does not report). With `video.estimate_latency` the daemon learns it from the products
   themselves (`scanner.telemetry.LatencyEstimator`: fixes of one product from lanes flown in
   opposite directions disagree by 2 · speed · latency) and applies it to the frames that follow.
   A frame that carries a valid burnt-in timecode (`scanner.timecode`: the vehicle's
@@ -20,19 +20,22 @@ Tasks (all stop when `stop` is set, or when a finite source ends):
   estimator, so frames without a code still get a good one. Each frame is then handed to the
   scanner core in one dedicated worker thread (the core is stateful; the same thread also
   builds the snapshots, so the two never race). Corrupt frames are counted and skipped; so
-  are frames taken while disarmed or on the ground, unless `process_on_ground`, and, if
-  `max_yaw_rate_deg_s` is set, frames taken while the vehicle yaws faster than that (measured
+  are frames taken while disarmed or on the ground, unless `video.process_on_ground`, and, if
+  `video.max_yaw_rate_deg_s` is set, frames taken while the vehicle yaws faster than that (measured
   on the receiver's clock): with an unknown delay between the camera and the telemetry, their
   heading — and with it every north-up relation and metric offset they give — is off by
   rate × delay (30 °/s × 0.3 s = 9°). Off by default, because lane-end turns also see tags;
-* **snapshot writer** — the twin, written atomically every `snapshot_s` and at exit; after each
+* **snapshot writer** — the twin, written atomically every `output.snapshot_s` and at exit; after each
   sortie (a disarm edge) and at exit it is also queued for upload. A snapshot that cannot be
   written (disk full, read-only folder: any OSError from the writer) is logged once per outage,
   shown on the status line and retried at the next tick; scanning goes on. An upload that could
   not be queued stays due and goes with the next snapshot. Only at exit is a failure fatal: the
   daemon then ends with a `ScannerError` (exit 1) after the outbox flush;
 * **uploader** — `scanner.upload.Uploader`, a durable outbox drained with backoff;
-* **status** — a status line every `status_s` through the `on_status` callback.
+* **status** — a status line every `output.status_s` through the `on_status` callback.
+
+Everything the daemon is told comes in one `scanner.daemon_config.DaemonConfig`; `open_daemon`
+builds the daemon `yard-scan run` runs from it.
 
 A daemon started with an existing twin continues it: graph, per-waypoint summary, counters,
 sortie count and frame numbering come back from the snapshot, so nothing gathered is lost.
@@ -49,7 +52,7 @@ Restart: `PipelineCore` keeps the previous twin's evidence and folds the new gra
 session's observations.
 
 The twin also carries ``seen_area``: the union of the footprints on the stack-top plane
-(``--tag-height-m`` above the take-off point, as the planner's) of every
+(`core.tag_height_m` above the take-off point, as the planner's) of every
 processed frame with a usable pose, as WGS84 GeoJSON, and its size ``seen_area_m2``
 (`scanner.footprint.SeenArea`, built in the core's thread). A warehouse server declares a known
 product missing only inside it, so it is conservative; a restart continues it from the old twin.
@@ -66,22 +69,23 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from planner.camera import DEFAULT_HFOV_DEG
-from planner.flight_log import FlightLogTail
-from planner.model import TagSpec
-from scanner.direction import DEFAULT_TAU_PX
-from scanner.errors import BadImage, BadTwin, ScannerError
+from scanner.daemon_config import CoreConfig, DaemonConfig
+from scanner.errors import BadImage, BadParameter, BadTwin, ScannerError
 from scanner.mavlink_io import MavlinkReader
 from scanner.model import FrameResult, Pose
-from scanner.payload import DEFAULT_ID_PATTERN
 from scanner.status import DaemonCounters, RateMeter, StatusView, format_status
 from scanner.telemetry import FlightLogIndex, LatencyEstimator, MissionState, MissionTracker
-from scanner.upload import Uploader
-from scanner.video_io import CapturedFrame, FrameReader, FrameSource, LatestFrameQueue
+from scanner.upload import Uploader, read_token
+from scanner.video_io import CapturedFrame, FrameReader, FrameSource, LatestFrameQueue, open_source
+from yardcore.flight_log import FlightLogTail
+from yardcore.retry import sleep_unless_stopped
+
+if TYPE_CHECKING:
+    from scanner.pipeline import PipelineConfig
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +96,7 @@ LATENCY_UPDATE_FRAMES = 5  # re-estimate the camera latency every 5 frames with 
 
 
 class ScanCore(Protocol):
-    """The scanner core as the daemon drives it (see `scanner.daemon_core` for the real one)."""
+    """The scanner core as the daemon drives it (`PipelineCore` below is the real one)."""
 
     def process(self, image: np.ndarray, pose: Pose | None, frame_index: int, t_s: float) -> FrameResult: ...
 
@@ -103,23 +107,6 @@ class ScanCore(Protocol):
 
     @property
     def relation_count(self) -> int: ...
-
-
-@dataclass(frozen=True)
-class DaemonConfig:
-    out: Path
-    snapshot_s: float = 5.0
-    process_on_ground: bool = False
-    status_s: float = 1.0
-    flush_timeout_s: float = 10.0
-    flight_log: Path | None = None
-    max_frames: int | None = None
-    source_uri: str | None = None
-    video_latency_s: float = 0.0
-    estimate_latency: bool = False
-    max_yaw_rate_deg_s: float | None = None
-    mavlink_sysid: int | None = None  # follow only this autopilot (else the first one heard)
-    mavlink_compid: int | None = None
 
 
 def pose_for(state: MissionState | None, frame_t_s: float, flight_log: FlightLogIndex | None) -> Pose | None:
@@ -155,7 +142,12 @@ class DaemonStatus:
 
 
 class Daemon:
-    """Wires the tasks together. Build one, then ``await run()``; `request_stop` ends it cleanly."""
+    """Wires the tasks together. Build one, then ``await run()``; `request_stop` ends it cleanly.
+
+    The frame reader and the MAVLink reader are built here from `config`; the frame source, the
+    scanner core, the uploader and the twin writer are handed in (`open_daemon` builds them from
+    the same config), so tests can put fakes in their place.
+    """
 
     def __init__(
         self,
@@ -165,9 +157,7 @@ class Daemon:
         *,
         write_twin: Callable[[Path, dict[str, Any]], None],
         previous: dict[str, Any] | None = None,
-        mavlink_url: str | None = None,
         uploader: Uploader | None = None,
-        pace_fps: float | None = None,
         on_status: Callable[[str], None] | None = None,
     ) -> None:
         self.config = config
@@ -175,18 +165,22 @@ class Daemon:
         self.uploader = uploader
         self.on_status = on_status
         self._write_twin = write_twin
+        self._source_uri = source.description
         self.tracker = MissionTracker()
-        self.flight_log = FlightLogIndex() if config.flight_log else None
+        self.flight_log = FlightLogIndex() if config.flight_log_path is not None else None
         self.state = DaemonStatus()
         if previous is not None:
             self._restore(previous)
         self.state.runs += 1
         self.queue = LatestFrameQueue()
-        self.reader = FrameReader(source, self.queue, pace_fps=pace_fps, start_index=self.state.frame_index)
-        self.mavlink = (MavlinkReader(mavlink_url, self.tracker, on_message=self._on_message,
-                                      sysid=config.mavlink_sysid, compid=config.mavlink_compid)
-                        if mavlink_url else None)
+        self.reader = FrameReader(source, self.queue, pace_fps=config.video.pace_fps,
+                                  start_index=self.state.frame_index)
+        link = config.mavlink
+        self.mavlink = (MavlinkReader(link.url, self.tracker, on_message=self._on_message,
+                                      sysid=link.sysid, compid=link.compid)
+                        if link.url is not None else None)
         self.stop = asyncio.Event()
+        self._snapshot_lock = asyncio.Lock()
         self._sortie_ended: int | None = None
         self._core_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="scan-core")
         self._rate = RateMeter()
@@ -195,7 +189,7 @@ class Daemon:
         self._timecode_seen = False
         self._geo_origin: tuple[float, float] | None = None
         if self.state.latency_s is None:
-            self.state.latency_s = config.video_latency_s
+            self.state.latency_s = config.video.latency_s
 
     # ---- lifecycle -------------------------------------------------------------------
 
@@ -221,11 +215,11 @@ class Daemon:
                 tg.create_task(self.reader.run(self.stop), name="frame-reader")
                 if self.mavlink is not None:
                     tg.create_task(self.mavlink.run(self.stop), name="telemetry")
-                if self.config.flight_log is not None:
+                if self.config.flight_log_path is not None:
                     tg.create_task(self._follow_flight_log(), name="flight-log")
                 tg.create_task(self._snapshots(), name="snapshots")
                 if self.uploader is not None:
-                    tg.create_task(self.uploader.run(upload_stop, flush_timeout_s=self.config.flush_timeout_s),
+                    tg.create_task(self.uploader.run(upload_stop, flush_timeout_s=self.config.upload.flush_timeout_s),
                                    name="uploader")
                 if self.on_status is not None:
                     tg.create_task(self._status_loop(), name="status")
@@ -253,7 +247,7 @@ class Daemon:
     async def _process(self) -> None:
         loop = asyncio.get_running_loop()
         c = self.state.counters
-        limit = self.config.max_frames
+        limit = self.config.video.max_frames
         while not self.stop.is_set():
             frame = await self.queue.get()
             if frame is None:
@@ -274,10 +268,10 @@ class Daemon:
             return
         state, taken_s = self._match_telemetry(frame)
         latency_s = frame.t_s - taken_s
-        if self.mavlink is not None and not self.config.process_on_ground and not (state and state.in_air):
+        if self.mavlink is not None and not self.config.video.process_on_ground and not (state and state.in_air):
             c.frames_skipped_ground += 1
             return
-        limit = self.config.max_yaw_rate_deg_s
+        limit = self.config.video.max_yaw_rate_deg_s
         if state is not None and limit and abs(state.yaw_rate_deg_s) > limit:
             c.frames_skipped_turning += 1  # the heading of this frame is not known well enough
             return
@@ -302,7 +296,7 @@ class Daemon:
         if result.detections:
             c.frames_with_tags += 1
             c.detections += len(result.detections)
-        if self.config.estimate_latency and state is not None and pose is not None and pose.lat is not None:
+        if self.config.video.estimate_latency and state is not None and pose is not None and pose.lat is not None:
             self._learn_latency(result, state, latency_s)
             if result.geo and c.frames_with_tags % LATENCY_UPDATE_FRAMES == 0:
                 self._update_latency()
@@ -324,7 +318,7 @@ class Daemon:
         return (self.tracker.nearest(taken_s) if self.mavlink is not None else None), taken_s
 
     def _learn_latency(self, result: FrameResult, state: MissionState, applied_s: float) -> None:
-        from scanner.georef import latlon_to_offset
+        from yardcore.geodesy import latlon_to_offset
 
         for fix in result.geo:
             if self._geo_origin is None:
@@ -356,21 +350,21 @@ class Daemon:
         return self.tracker.state.sortie or None
 
     async def _follow_flight_log(self) -> None:
-        path = self.config.flight_log
+        path = self.config.flight_log_path
         assert path is not None and self.flight_log is not None
         tail = FlightLogTail(path)
         while not self.stop.is_set():
             for event in tail.read_new():
                 self.flight_log.apply(event)
-            await _nap(self.stop, STOP_POLL_S)
+            await sleep_unless_stopped(self.stop, STOP_POLL_S)
 
     # ---- snapshots and upload --------------------------------------------------------
 
     async def _snapshots(self) -> None:
         while not self.stop.is_set():
-            deadline = time.monotonic() + self.config.snapshot_s
+            deadline = time.monotonic() + self.config.output.snapshot_s
             while not self.stop.is_set() and self._sortie_ended is None and time.monotonic() < deadline:
-                await _nap(self.stop, min(STOP_POLL_S, deadline - time.monotonic()))
+                await sleep_unless_stopped(self.stop, min(STOP_POLL_S, deadline - time.monotonic()))
             if self.stop.is_set():
                 return
             ended, self._sortie_ended = self._sortie_ended, None
@@ -382,10 +376,16 @@ class Daemon:
         Neither a failed write nor a failed queueing (an OSError: disk full, read-only folder)
         ends the daemon: the next tick writes a newer twin anyway, and an upload that could not
         be queued stays due and is queued with it (it holds everything this one does)."""
+        # One at a time: the exit snapshot can start while a periodic one is still being written,
+        # and that older twin must not land on disk, or in the outbox, after the newer one.
+        async with self._snapshot_lock:
+            return await self._snapshot_now(upload_reason)
+
+    async def _snapshot_now(self, upload_reason: str | None) -> dict[str, Any]:
         loop = asyncio.get_running_loop()
         twin = await loop.run_in_executor(self._core_thread, self.core.twin, self._extra())
         try:
-            await asyncio.to_thread(self._write_twin, self.config.out, twin)
+            await asyncio.to_thread(self._write_twin, self.config.output.twin_path, twin)
         except OSError as exc:
             self._snapshot_failed(exc)
         else:
@@ -413,7 +413,7 @@ class Daemon:
         s.snapshot_error = str(exc.strerror or exc)
         if s.snapshot_streak == 1:
             log.error("cannot write the twin to %s: %s; scanning goes on, retrying at every snapshot",
-                      self.config.out, s.snapshot_error)
+                      self.config.output.twin_path, s.snapshot_error)
         else:
             log.debug("snapshot %d in a row failed: %s", s.snapshot_streak, s.snapshot_error)
 
@@ -421,7 +421,8 @@ class Daemon:
         s = self.state
         s.snapshots += 1
         if s.snapshot_streak:
-            log.warning("twin written to %s again, after %d failed snapshot(s)", self.config.out, s.snapshot_streak)
+            log.warning("twin written to %s again, after %d failed snapshot(s)", self.config.output.twin_path,
+                        s.snapshot_streak)
         s.snapshot_streak = 0
         s.snapshot_error = None
 
@@ -429,8 +430,8 @@ class Daemon:
         s = self.state
         lost = []
         if s.snapshot_error is not None:
-            lost.append(f"could not be written to {self.config.out} ({s.snapshot_error}), which holds the last "
-                        "snapshot that could")
+            lost.append(f"could not be written to {self.config.output.twin_path} ({s.snapshot_error}), which holds "
+                        "the last snapshot that could")
         if s.upload_due is not None and self.uploader is not None:
             lost.append(f"could not be queued for upload in {self.uploader.outbox.folder}")
         if lost:
@@ -438,7 +439,7 @@ class Daemon:
 
     def _write_now(self) -> dict[str, Any]:
         twin = self._core_thread.submit(self.core.twin, self._extra()).result(timeout=30)
-        self._write_twin(self.config.out, twin)
+        self._write_twin(self.config.output.twin_path, twin)
         return twin
 
     def _extra(self) -> dict[str, Any]:
@@ -452,9 +453,9 @@ class Daemon:
                 "runs": self.state.runs,
                 "waypoint_basis": "route_index" if self.flight_log is not None else "mission_seq",
                 "latency_s": self.state.latency_s,
-                "latency_estimated": self.config.estimate_latency,
+                "latency_estimated": self.config.video.estimate_latency,
                 "counters": asdict(c),
-                "source": self.config.source_uri,
+                "source": self._source_uri,
                 "snapshots_failed": self.state.snapshots_failed,
             },
         }
@@ -468,7 +469,7 @@ class Daemon:
         self.state.sortie = int(block.get("sortie", 0) or 0)
         self.state.armed = bool(block.get("armed", False))
         self.state.runs = int(block.get("runs", 0))
-        if self.config.estimate_latency and isinstance(block.get("latency_s"), (int, float)):
+        if self.config.video.estimate_latency and isinstance(block.get("latency_s"), (int, float)):
             self.state.latency_s = float(block["latency_s"])
         counters = block.get("counters")
         if isinstance(counters, dict):
@@ -476,7 +477,7 @@ class Daemon:
             self.state.counters = DaemonCounters(**{k: v for k, v in counters.items() if k in known})
         self.tracker.restore(self.state.sortie, self.state.armed)
         log.info("resuming %s: %d products, %d frames processed so far",
-                 self.config.out, len(twin.get("products", [])), self.state.counters.frames_processed)
+                 self.config.output.twin_path, len(twin.get("products", [])), self.state.counters.frames_processed)
 
     # ---- status ----------------------------------------------------------------------
 
@@ -505,7 +506,7 @@ class Daemon:
         assert self.on_status is not None
         while not self.stop.is_set():
             self.on_status(self.status_line())
-            await _nap(self.stop, self.config.status_s)
+            await sleep_unless_stopped(self.stop, self.config.output.status_s)
 
 
 def _return_free_heap() -> None:
@@ -544,21 +545,7 @@ def _first_scanner_error(group: BaseExceptionGroup) -> BaseException:
     return group
 
 
-async def _nap(stop: asyncio.Event, delay_s: float) -> None:
-    if delay_s <= 0:
-        return
-    with contextlib.suppress(TimeoutError):
-        async with asyncio.timeout(delay_s):
-            await stop.wait()
-
-
 # ---- the real scanner core ---------------------------------------------------------------
-
-CORE_OPTION_DEFAULTS: dict[str, Any] = {
-    "tag_size_m": 0.20, "tag_height_m": TagSpec().height_m, "tau_px": DEFAULT_TAU_PX,
-    "id_pattern": DEFAULT_ID_PATTERN, "hfov_deg": DEFAULT_HFOV_DEG,
-}
-
 
 class PipelineCore:
     """`scanner.pipeline.Pipeline` + `scanner.graph.TrustGraph`, continuing a previous twin.
@@ -569,7 +556,7 @@ class PipelineCore:
     previous twin's ``seen_area`` and grows by every processed frame's footprint.
     """
 
-    def __init__(self, config: Any, previous: dict[str, Any] | None, source_uri: str | None,
+    def __init__(self, config: PipelineConfig, previous: dict[str, Any] | None, source_uri: str | None,
                  tag_height_m: float = 0.0) -> None:
         from scanner.footprint import SeenArea
         from scanner.graph import TrustGraph
@@ -630,21 +617,36 @@ class PipelineCore:
         return len(self._base_relations.union(self.graph.edges))
 
 
-def make_core(args: Any, previous: dict[str, Any] | None) -> PipelineCore:
-    """The real core from `yard-scan run`'s options (`--tag-size-m`, `--tau-px`, `--tau-m`, …)."""
-    from planner.camera import CameraModel
-    from scanner.pipeline import PipelineConfig
+def make_core(core: CoreConfig, previous: dict[str, Any] | None, source_uri: str | None) -> PipelineCore:
+    """The real scanner core for `core`'s options, continuing `previous` if given."""
+    return PipelineCore(core.pipeline(), previous, source_uri, tag_height_m=core.tag_height_m)
 
-    d = CORE_OPTION_DEFAULTS
-    config = PipelineConfig(
-        tau_px=args.tau_px if args.tau_px is not None else d["tau_px"],
-        tau_m=args.tau_m,
-        tag_size_m=args.tag_size_m,
-        id_pattern=args.id_pattern or d["id_pattern"],
-        camera=CameraModel(hfov_deg=args.hfov_deg or d["hfov_deg"]),
-    )
-    return PipelineCore(config, previous, getattr(args, "source", None),
-                        tag_height_m=getattr(args, "tag_height_m", d["tag_height_m"]))
+
+def make_uploader(config: DaemonConfig) -> Uploader | None:
+    """The uploader `config.upload` asks for (None without an upload URL); reads the token."""
+    if config.upload.url is None:
+        return None
+    return Uploader(config.upload.url, config.outbox_dir, token=read_token(config.upload.token_file))
+
+
+def open_daemon(config: DaemonConfig, *, on_status: Callable[[str], None] | None = None) -> Daemon:
+    """The daemon `config` describes, with its real parts: the video source, the twin it
+    continues (unless `fresh`), the scanner core, the uploader and the atomic twin writer.
+
+    Raises `SourceError` for a source that does not exist, `BadTwin` for a twin in the way that
+    is not the daemon's, `UploadError` for an unusable token file or upload URL.
+    """
+    if config.video.source is None:
+        raise BadParameter("the daemon needs a video source")
+    source = open_source(config.video.source)
+    out = config.output.twin_path
+    previous = None if config.output.fresh else load_previous(out)
+    # The source's description, not its spec: a stream URL's user:password stays out of the twin.
+    core = make_core(config.core, previous, source.description)
+    uploader = make_uploader(config)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return Daemon(config, source, core, write_twin=write_twin, previous=previous, uploader=uploader,
+                  on_status=on_status)
 
 
 def load_previous(path: Path) -> dict[str, Any] | None:

@@ -39,8 +39,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from .errors import DecoderUnavailable
-from .model import Point, RawCode
+from scanner.errors import DecoderUnavailable
+from scanner.model import Point, RawCode
 
 CANDIDATE_MIN_WIDTH_PX = 1280  # narrower frames are decoded whole (a 720p frame takes ~3 ms)
 CANDIDATE_GRADIENT_PX = 7  # local grey range window, in quarter-resolution pixels (28 px)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from .model import Direction, Point
+from scanner.model import Direction, Point
 
 DEFAULT_TAU_PX = 15.0
 

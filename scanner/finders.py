@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from .model import Point
+from scanner.model import Point
 
 WINDOW_MODULES = 4.2  # < 4.5: the light border ends half a module further out
 PATCH_PX_PER_MODULE = 4

@@ -8,7 +8,7 @@ with a pose fully in front of the plane the footprint is the convex quadrilatera
 points (a homography keeps straight lines straight).
 
 `SeenArea` accumulates footprints in a local metric plane (east, north metres from the first
-footprint's pose, `scanner.georef.latlon_to_offset`) and hands out WGS84 GeoJSON. The area is
+footprint's pose, `yardcore.geodesy.latlon_to_offset`) and hands out WGS84 GeoJSON. The area is
 meant to be *conservative*: a warehouse server declares a product missing only where this area
 says the camera looked, so it must never contain ground no frame covered. Hence:
 
@@ -38,11 +38,11 @@ import shapely
 from shapely.geometry import mapping, shape
 from shapely.geometry.polygon import orient
 
-from planner.camera import CameraModel
-
-from .errors import BadTwin
-from .georef import focal_px_for, ground_offset_m, latlon_to_offset, offset_to_latlon
-from .model import Point, Pose
+from scanner.errors import BadTwin
+from scanner.georef import focal_px_for, ground_offset_m
+from scanner.model import Point, Pose
+from yardcore.camera import CameraModel
+from yardcore.geodesy import latlon_to_offset, offset_to_latlon
 
 log = logging.getLogger(__name__)
 

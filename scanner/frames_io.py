@@ -13,8 +13,8 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .errors import BadImage, SourceError
-from .model import Pose
+from scanner.errors import BadImage, SourceError
+from scanner.model import Pose
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm"}
 

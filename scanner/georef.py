@@ -1,6 +1,6 @@
 """Georeferencing: a pixel in a posed frame to latitude/longitude on the tag's plane.
 
-Camera: the shared pinhole `planner.camera.CameraModel`, nadir-mounted, image top towards
+Camera: the shared pinhole `yardcore.camera.CameraModel`, nadir-mounted, image top towards
 the body's nose, principal point (W/2, H/2) in OpenCV pixel coordinates (as `sitl.render`).
 Attitude is applied as yaw (heading, clockwise from north), then pitch (nose up), then roll
 (right wing down), in north-east-down axes. The plane's distance below the lens comes from the tag's known size
@@ -13,12 +13,9 @@ import math
 
 import numpy as np
 
-from planner.camera import CameraModel
-
-from .model import Point, Pose
-
-WGS84_A_M = 6_378_137.0
-WGS84_E2 = 6.694_379_990_14e-3
+from scanner.model import Point, Pose
+from yardcore.camera import CameraModel
+from yardcore.geodesy import offset_to_latlon
 
 
 def focal_px_for(camera: CameraModel, width_px: int) -> float:
@@ -84,26 +81,6 @@ def ground_offset_m(u_px: float, v_px: float, width_px: int, height_px: int, foc
         raise ValueError("the pixel's ray does not meet the ground plane")
     t = distance_m / ned[2]
     return float(t * ned[1]), float(t * ned[0])
-
-
-def offset_to_latlon(lat_deg: float, lon_deg: float, east_m: float, north_m: float) -> Point:
-    """Move (east, north) metres from (lat, lon) on the WGS84 ellipsoid (local tangent plane)."""
-    phi = math.radians(lat_deg)
-    w = 1.0 - WGS84_E2 * math.sin(phi) ** 2
-    meridian = WGS84_A_M * (1.0 - WGS84_E2) / w ** 1.5
-    prime = WGS84_A_M / math.sqrt(w)
-    return (lat_deg + math.degrees(north_m / meridian),
-            lon_deg + math.degrees(east_m / (prime * math.cos(phi))))
-
-
-def latlon_to_offset(lat0_deg: float, lon0_deg: float, lat_deg: float, lon_deg: float) -> Point:
-    """Inverse of `offset_to_latlon`: (east, north) metres of (lat, lon) from (lat0, lon0)."""
-    phi = math.radians(lat0_deg)
-    w = 1.0 - WGS84_E2 * math.sin(phi) ** 2
-    meridian = WGS84_A_M * (1.0 - WGS84_E2) / w ** 1.5
-    prime = WGS84_A_M / math.sqrt(w)
-    return (math.radians(lon_deg - lon0_deg) * prime * math.cos(phi),
-            math.radians(lat_deg - lat0_deg) * meridian)
 
 
 def georeference(position_px: Point, width_px: int, height_px: int, pose: Pose, camera: CameraModel,

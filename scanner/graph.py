@@ -50,9 +50,9 @@ from dataclasses import dataclass, field
 from enum import Enum
 from statistics import median
 
-from .direction import layout_to_image
-from .georef import latlon_to_offset
-from .model import Direction, FrameKind, FrameResult, Provenance
+from scanner.direction import layout_to_image
+from scanner.model import Direction, FrameKind, FrameResult, Provenance
+from yardcore.geodesy import latlon_to_offset
 
 PHI_MAX = 5.0
 PHI_INIT = 2.0

@@ -9,7 +9,8 @@ and each new such sender is logged once. Undecodable bytes (pymavlink's BAD_DATA
 with malformed fields are dropped and counted, logged once per kind; neither ends telemetry.
 The link is "up" while the autopilot's HEARTBEATs arrive at least every `link_timeout_s`; a
 silent or failing link is logged once when it goes down and once when it comes back, never per
-message, and a connection that raises is reopened with exponential backoff. Opening runs in a
+message, and a connection that raises is reopened with exponential backoff
+(`yardcore.retry.Backoff`, 0.5 s doubling to `backoff_max_s`). Opening runs in a
 worker thread under `open_timeout_s` (a TCP connect gets the same timeout), so no network wait
 is unbounded.
 
@@ -32,6 +33,7 @@ from typing import Any
 
 from scanner.errors import BadParameter
 from scanner.telemetry import Admit, BadMessage, MissionTracker, SenderLock, is_autopilot_heartbeat
+from yardcore.retry import Backoff, sleep_unless_stopped
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +43,7 @@ WANTED_TYPES = frozenset({
 })
 LOOPBACK = "127.0.0.1"
 OPEN_TIMEOUT_S = 10.0
+REOPEN_FIRST_S = 0.5  # the first pause before reopening a failed link
 MAX_MESSAGES_PER_POLL = 500
 MAX_SENDERS_LOGGED = 16  # a spoofer cycling through ids gets this many log lines, then one more
 
@@ -184,7 +187,7 @@ class MavlinkReader:
         self.status = LinkStatus(locked=self.lock.locked)
         self.link_timeout_s = link_timeout_s
         self.poll_s = poll_s
-        self.backoff_max_s = backoff_max_s
+        self.backoff = Backoff(min(REOPEN_FIRST_S, backoff_max_s), backoff_max_s)
         self.open_timeout_s = open_timeout_s
         self._opener = opener
         self._on_message = on_message
@@ -194,24 +197,27 @@ class MavlinkReader:
 
     async def run(self, stop: asyncio.Event) -> None:
         self._warn_if_open_to_the_network()
-        backoff_s = 0.5
+        failures = 0  # openings or links in a row that failed
         while not stop.is_set():
             try:
                 conn = await self._open(stop)
             except OSError as exc:
                 self._mark_down(f"cannot open {self.url}: {exc}")
-                await _sleep_or_stop(stop, backoff_s)
-                backoff_s = min(backoff_s * 2, self.backoff_max_s)
+                failures += 1
+                await sleep_unless_stopped(stop, self.backoff.delay_s(failures))
                 continue
             if conn is None:
                 return
+            heard_before = self.status.messages
             try:
                 await self._poll(conn, stop)
-                backoff_s = 0.5
+                failures = 0
             except OSError as exc:  # ConnectionError included
                 self._mark_down(f"{self.url} failed: {exc}")
-                await _sleep_or_stop(stop, backoff_s)
-                backoff_s = min(backoff_s * 2, self.backoff_max_s)
+                # A link that carried the autopilot's messages worked: its loss starts the
+                # schedule afresh, so a drop after hours of flight is retried at once.
+                failures = 1 if self.status.messages > heard_before else failures + 1
+                await sleep_unless_stopped(stop, self.backoff.delay_s(failures))
             finally:
                 try:
                     conn.close()
@@ -351,10 +357,3 @@ def _close_late(future: asyncio.Future) -> None:
     except Exception:
         pass
 
-
-async def _sleep_or_stop(stop: asyncio.Event, delay_s: float) -> None:
-    try:
-        async with asyncio.timeout(delay_s):
-            await stop.wait()
-    except TimeoutError:
-        pass

@@ -10,8 +10,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from .errors import BadParameter
-from .model import Rejected
+from scanner.errors import BadParameter
+from scanner.model import Rejected
 
 DEFAULT_ID_PATTERN = r"^[A-Za-z0-9._:-]{1,64}$"
 MAX_SHOWN_CHARS = 48

@@ -25,19 +25,40 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from planner.camera import CameraModel
-
-from .decode import (DecodeConfig, Decoder, FoundCode, ZxingDecoder, decode_boxes, decode_factor, downscaled,
-                     find_tags, refine_code, tag_geometry, uses_candidates)
-from .direction import DEFAULT_TAU_PX, classify, rotate_north_up
-from .errors import BadImage, BadParameter
-from .finders import finder_geometry
-from .georef import focal_px_for, georeference, offset_to_latlon, tag_plane_offsets_m
-from .model import (Detection, FrameKind, FrameResult, GeoFix, Point, Pose, Provenance, Rejected, RelationObservation,
-                    Tag)
-from .payload import DEFAULT_ID_PATTERN, compile_id_pattern, escape_text, validate_payload
-from .rings import RingConfig, find_ring
-from .tracking import Track, predicted_boxes
+from scanner.decode import (
+    DecodeConfig,
+    Decoder,
+    FoundCode,
+    ZxingDecoder,
+    decode_boxes,
+    decode_factor,
+    downscaled,
+    find_tags,
+    refine_code,
+    tag_geometry,
+    uses_candidates,
+)
+from scanner.direction import DEFAULT_TAU_PX, classify, rotate_north_up
+from scanner.errors import BadImage, BadParameter
+from scanner.finders import finder_geometry
+from scanner.georef import focal_px_for, georeference, tag_plane_offsets_m
+from scanner.model import (
+    Detection,
+    FrameKind,
+    FrameResult,
+    GeoFix,
+    Point,
+    Pose,
+    Provenance,
+    Rejected,
+    RelationObservation,
+    Tag,
+)
+from scanner.payload import DEFAULT_ID_PATTERN, compile_id_pattern, escape_text, validate_payload
+from scanner.rings import RingConfig, find_ring
+from scanner.tracking import Track, predicted_boxes
+from yardcore.camera import CameraModel
+from yardcore.geodesy import offset_to_latlon
 
 DEFAULT_NEIGHBOURS = 8
 RING_RATIO_GAIN = 0.05  # running-mean gain of the ring-radius/tag-side estimate

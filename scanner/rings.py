@@ -19,7 +19,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from .model import Point, Ring, Tag
+from scanner.model import Point, Ring, Tag
 
 MIN_RING_CONTRAST = 20.0  # grey levels between a ring's darkest line and its surroundings
 MAX_RING_RMS_NARROW = 0.12  # edge-point scatter allowed, as a share of the search half-width

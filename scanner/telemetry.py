@@ -15,7 +15,8 @@ What is tracked, and from which message:
 * MISSION_ITEM_REACHED — the last item reached (PX4 repeats it about once a second; repeats are
   idempotent here).
 * GLOBAL_POSITION_INT — lat/lon (1e-7 deg), altitude AMSL and above home (mm), heading
-  ``hdg`` (cdeg, 65535 = unknown).
+  ``hdg`` (cdeg, 65535 = unknown). The ground velocity is the displacement between positions
+  (on the WGS84 ellipsoid, `yardcore.geodesy.latlon_to_offset`) over the receiver's clock.
 * ATTITUDE — roll, pitch, yaw (rad); yaw gives the heading when ``hdg`` is unknown. The yaw
   rate is measured between consecutive ATTITUDE messages on the receiver's clock (not
   ``yawspeed``, which runs on vehicle time and so scales with a simulator's speed factor):
@@ -49,6 +50,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from scanner.errors import BadParameter, ScannerError
+from yardcore.geodesy import latlon_to_offset
 
 MAV_MODE_FLAG_SAFETY_ARMED = 0x80
 MAV_AUTOPILOT_INVALID = 8
@@ -82,7 +84,6 @@ PX4_AUTO_SUB_MODES = {
 LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 # Below this height above home, with no EXTENDED_SYS_STATE, the vehicle counts as on the ground.
 GROUND_REL_ALT_M = 0.5
-EARTH_RADIUS_M = 6_371_008.8
 MIN_YAW_RATE_DT_S = 0.05  # ATTITUDE samples closer than this are not differenced (receive jitter)
 
 
@@ -307,8 +308,8 @@ def apply_message(state: MissionState, msg: Mapping[str, Any], t_s: float) -> Mi
             ref = (lat, lon, t_s)
         elif t_s - state.ref_t_s >= MIN_YAW_RATE_DT_S:
             dt = t_s - state.ref_t_s
-            ve = math.radians(lon - state.ref_lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat)) / dt
-            vn = math.radians(lat - state.ref_lat_deg) * EARTH_RADIUS_M / dt
+            east_m, north_m = latlon_to_offset(state.ref_lat_deg, state.ref_lon_deg, lat, lon)
+            ve, vn = east_m / dt, north_m / dt
             ref = (lat, lon, t_s)
         boot = msg.get("time_boot_ms")
         return replace(state, t_s=t_s, lat_deg=lat, lon_deg=lon,

@@ -15,8 +15,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from statistics import median
 
-from .decode import Box
-from .model import Point
+from scanner.decode import Box
+from scanner.model import Point
 
 TRACK_HALF_SIDES = 1.2  # half-width of a predicted box, in tag sides (the symbol, rotated, is 0.71)
 TRACK_SLACK_PX = 24.0  # plus this, for the spread of the motion between tags (parallax, rotation)

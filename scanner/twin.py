@@ -24,12 +24,21 @@ import datetime as dt
 import math
 from typing import Any, Iterable, Mapping, Sequence
 
-from .errors import BadTwin
-from .georef import latlon_to_offset, offset_to_latlon
-from .graph import (GAIN, PENALTY_CONTRADICT, PHI_INIT, PHI_MAX, RECIPROCITY_PENALTY, TRUST_CONSTANTS, VERIFY_BELOW,
-                    TrustGraph, WaypointKey)
-from .layout import SIGMA_FLOOR_M, GeoAnchor, Layout, OffsetMeasurement, solve_layout
-from .model import Direction, Provenance
+from scanner.errors import BadTwin
+from scanner.graph import (
+    GAIN,
+    PENALTY_CONTRADICT,
+    PHI_INIT,
+    PHI_MAX,
+    RECIPROCITY_PENALTY,
+    TRUST_CONSTANTS,
+    VERIFY_BELOW,
+    TrustGraph,
+    WaypointKey,
+)
+from scanner.layout import SIGMA_FLOOR_M, GeoAnchor, Layout, OffsetMeasurement, solve_layout
+from scanner.model import Direction, Provenance
+from yardcore.geodesy import latlon_to_offset, offset_to_latlon
 
 SCHEMA = "yardscan.twin/1"
 GEO_SIGMA_FLOOR_M = 0.05

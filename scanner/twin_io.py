@@ -11,9 +11,8 @@ from typing import Any, Mapping
 
 import fastjsonschema
 
-from planner.atomic_io import write_json_atomic
-
-from .errors import BadTwin
+from scanner.errors import BadTwin
+from yardcore.atomic_io import write_json_atomic
 
 # Package data, so an installed wheel checks twins as a source checkout does.
 SCHEMA_RESOURCE = importlib.resources.files("scanner").joinpath("twin.schema.json")

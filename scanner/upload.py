@@ -5,7 +5,8 @@ Every twin handed to `Uploader.submit` is first written atomically into the outb
 ``application/json`` with ``Authorization: Bearer <token>`` and deletes it only once the server
 answers 2xx. A refused connection, a timeout, a 5xx, 408 or 429 keeps the file and retries it
 (so does a 3xx, which is never followed: the token must not go where a redirect points)
-with exponential backoff (`backoff_initial_s` doubling up to `backoff_max_s`). Any other 4xx
+with exponential backoff (`yardcore.retry.Backoff`: `backoff_initial_s` doubling up to
+`backoff_max_s`). Any other 4xx
 is the server's final word on that twin (a bad token, an unknown yard, a schema violation):
 the file moves to ``dead/`` in the outbox with one error line and the queue goes on, so one
 refused twin never holds back the ones after it.
@@ -41,8 +42,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from planner.atomic_io import write_bytes_atomic
 from scanner.errors import BadParameter
+from yardcore.atomic_io import write_bytes_atomic
+from yardcore.retry import Backoff
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,8 @@ OUTBOX_NAME = re.compile(r"^(\d{8})-[a-z0-9-]+\.json$")
 TOKEN_ENV = "YARDSCAN_TOKEN"
 DEAD_LETTER = "dead"
 STOP_POLL_S = 0.2
+# At exit the flush has seconds, not minutes: it starts retrying after at most half a second.
+FLUSH_FIRST_RETRY_S = 0.5
 DEFAULT_MAX_TWINS = 200
 DEFAULT_MAX_BYTES = 1 << 30  # 1 GiB: ~90 twins of 1,000 products (11 MB each), 200 of anything smaller
 
@@ -259,8 +263,10 @@ class Uploader:
         self._token = token
         self.transport: Transport = transport or UrllibTransport()
         self.timeout_s = timeout_s
-        self.backoff_initial_s = backoff_initial_s
-        self.backoff_max_s = backoff_max_s
+        try:
+            self.backoff = Backoff(backoff_initial_s, backoff_max_s)
+        except ValueError as exc:
+            raise UploadError(str(exc)) from None
         self.status = UploadStatus(pending=len(self.outbox.pending()))
         self._wake = asyncio.Event()
         self._failing = False
@@ -288,22 +294,22 @@ class Uploader:
 
     async def run(self, stop: asyncio.Event, *, flush_timeout_s: float = 10.0) -> None:
         """Drain the outbox until `stop`; then keep trying for `flush_timeout_s` before returning."""
-        backoff_s = self.backoff_initial_s
+        failures = 0  # drains in a row that left the outbox non-empty
         while not stop.is_set():
-            delivered = await self.drain_once()
-            if delivered:
-                backoff_s = self.backoff_initial_s
+            if await self.drain_once():
+                failures = 0
                 await self._nap(stop, None)
             else:
-                await self._nap(stop, backoff_s)
-                backoff_s = min(backoff_s * 2, self.backoff_max_s)
+                failures += 1
+                await self._nap(stop, self.backoff.delay_s(failures))
             self._wake.clear()
         await self.flush(flush_timeout_s)
 
     async def flush(self, timeout_s: float) -> bool:
         """Try to empty the outbox within `timeout_s`; True if it is empty."""
         deadline = time.monotonic() + timeout_s
-        backoff_s = min(self.backoff_initial_s, 0.5)
+        backoff = Backoff(min(self.backoff.initial_s, FLUSH_FIRST_RETRY_S), self.backoff.max_s)
+        failures = 0
         while self.outbox.pending():
             if await self.drain_once():
                 continue
@@ -312,8 +318,8 @@ class Uploader:
                 log.warning("upload: %d twin(s) left in the outbox %s; a restart will send them",
                             len(self.outbox.pending()), self.outbox.folder)
                 return False
-            await asyncio.sleep(min(backoff_s, remaining))
-            backoff_s = min(backoff_s * 2, self.backoff_max_s)
+            failures += 1
+            await asyncio.sleep(min(backoff.delay_s(failures), remaining))
         return True
 
     async def drain_once(self) -> bool:

@@ -4,7 +4,8 @@
 
 * a folder → `FolderSource` (images in name order; an unreadable one is a corrupt frame);
 * ``http://``, ``https://``, ``rtsp://``, ``udp://``, ``tcp://`` URLs, ``/dev/videoN`` or an
-  integer → `CaptureSource`, *live*: a failed read is an outage, retried with backoff;
+  integer → `CaptureSource`, *live*: a failed read is an outage, retried with backoff
+  (`yardcore.retry.Backoff`: 0.5 s doubling to 5 s);
 * anything else → `CaptureSource` on a video file, *finite*: a failed read is the end.
 
 `FrameReader.run` does the blocking ``read`` in a worker thread and hands frames to the
@@ -34,6 +35,7 @@ import numpy as np
 
 from scanner.errors import SourceError
 from scanner.timecode import read_timecode
+from yardcore.retry import Backoff, sleep_unless_stopped
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +44,7 @@ LIVE_SCHEMES = ("http://", "https://", "rtsp://", "rtsps://", "udp://", "tcp://"
 OPEN_TIMEOUT_MS = 5000
 READ_TIMEOUT_MS = 5000
 LOW_DELAY_FFMPEG_OPTIONS = "fflags;nobuffer|flags;low_delay"
+REOPEN_FIRST_S = 0.5  # the first pause before reopening a live source that failed
 
 
 @contextlib.contextmanager
@@ -261,7 +264,7 @@ class FrameReader:
         self.source = source
         self.queue = queue
         self.pace_fps = pace_fps
-        self.backoff_max_s = backoff_max_s
+        self.backoff = Backoff(min(REOPEN_FIRST_S, backoff_max_s), backoff_max_s)
         self.status = VideoStatus()
         self._next_index = start_index
         self._outage_logged = False
@@ -279,7 +282,7 @@ class FrameReader:
             self.queue.close()
 
     async def _run(self, stop: asyncio.Event) -> None:
-        backoff_s = 0.5
+        failures = 0  # openings in a row that failed
         while not stop.is_set():
             try:
                 await asyncio.to_thread(self.source.open)
@@ -287,11 +290,11 @@ class FrameReader:
                 if not self.source.live:
                     raise
                 self._outage(str(exc))
-                await _sleep_or_stop(stop, backoff_s)
-                backoff_s = min(backoff_s * 2, self.backoff_max_s)
+                failures += 1
+                await sleep_unless_stopped(stop, self.backoff.delay_s(failures))
                 continue
             self._restored()
-            backoff_s = 0.5
+            failures = 0
             await self._read_until_end(stop)
             if not self.source.live:
                 self.status.ended = True
@@ -319,7 +322,7 @@ class FrameReader:
                 await self.queue.put_wait(frame)
             if period_s:
                 next_t += period_s
-                await _sleep_or_stop(stop, max(0.0, next_t - time.monotonic()))
+                await sleep_unless_stopped(stop, next_t - time.monotonic())
 
     def _outage(self, reason: str) -> None:
         if self.status.up:
@@ -354,13 +357,4 @@ def _redact(spec: str) -> str:
         return f"{scheme}://***@{rest.split('@', 1)[1]}"
     return spec
 
-
-async def _sleep_or_stop(stop: asyncio.Event, delay_s: float) -> None:
-    if delay_s <= 0:
-        return
-    try:
-        async with asyncio.timeout(delay_s):
-            await stop.wait()
-    except TimeoutError:
-        pass
 

@@ -10,7 +10,7 @@ well below a real camera's 30 fps, which gives ~26; the trust of a relation grow
 frames that see both ends, so fewer frames understate it), each rendered at 4K under the
 preset's condition (frames with no tag in view are not rendered: they cannot change the twin) (`sitl.render.Renderer`) and handed, with its exact pose, to the scanner core
 (`scanner.pipeline` + `scanner.graph`, exactly what ``yard-scan frames`` and the daemon run).
-This is the offline path the issue allows: ``yard-sitl video`` + ``yard-scan frames`` without
+It is the offline path of ``yard-sitl video`` + ``yard-scan frames``, without
 the lossy MP4 round trip, and without the live stream's pose–frame latency (see the demo).
 The twin is evaluated with `sitl.evaluate` and the rows are written beside the paper's numbers
 to ``benchmarks/results/paper_tables.md``.
@@ -18,8 +18,11 @@ to ``benchmarks/results/paper_tables.md``.
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import logging
+import os
+import platform
 import subprocess
 import sys
 import time
@@ -29,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from planner.atomic_io import read_json, write_json_atomic, write_text_atomic
 from sitl.errors import DemoError
+from yardcore.atomic_io import read_json, write_json_atomic, write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -72,17 +75,17 @@ def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bo
     """Render the planned flight and scan it; returns (twin, frames, scanner ms per frame)."""
     from tqdm import tqdm
 
-    from planner.camera import CameraModel
     from scanner.graph import TrustGraph
     from scanner.model import Pose
     from scanner.pipeline import Pipeline, PipelineConfig
     from scanner.twin import build_twin, twin_parameters
     from scanner.twin_io import write_twin
     from sitl.conditions import condition
-    from sitl.demo import plan_camera
+    from sitl.frame_budget import plan_camera
     from sitl.poses import load_flight_plan, pose_to_wgs84, sample_poses
     from sitl.render import Renderer, any_in_view
     from sitl.scenario_io import read_scenario
+    from yardcore.camera import CameraModel
 
     scenario = read_scenario(workdir / "scenario.json")
     plan = read_json(workdir / "plan.json", DemoError)
@@ -197,7 +200,10 @@ def write_results(rows: list[Row], path: Path) -> str:
             "Indoor presets above 34 products do not fit `missions/hall.geojson` and use the demo yard "
             "with an indoor floor.", "",
             "Accuracy is the paper's metric: the share of detected products within 2 cm of the truth, after "
-            "the best rigid alignment of the twin's metric layout.", ""]
+            "the best rigid alignment of the twin's metric layout.", "",
+            f"Written {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC on {platform.machine()} {platform.system()}, "
+            f"os.cpu_count() = {os.cpu_count()}, Python {platform.python_version()}; load average (1 min) "
+            f"{os.getloadavg()[0]:.2f} at the end (other work on the machine shares its cores).", ""]
     for env, title in (("indoor", "Table 2 — indoor"), ("outdoor", "Table 3 — outdoor")):
         if any(r.environment == env for r in rows):
             text += [f"## {title}", "", table(rows, env), ""]

@@ -7,11 +7,11 @@ import math
 import os
 from pathlib import Path
 
-from planner.atomic_io import write_bytes_atomic
-from planner.camera import DEFAULT_HFOV_DEG, CameraModel
 from sitl.conditions import PRESETS as CONDITIONS
 from sitl.errors import RenderError, ScenarioError
 from sitl.scenario import PRESETS as SCENARIO_PRESETS
+from yardcore.atomic_io import write_bytes_atomic
+from yardcore.camera import DEFAULT_HFOV_DEG, CameraModel
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:

@@ -6,10 +6,10 @@ import argparse
 import asyncio
 import signal
 
-from planner.energy import EnergyModel
 from sitl.errors import ScenarioError
 from sitl.vehicle import BATTERY_MODELS, DEFAULT_OUTS, SimVehicle, VehicleConfig
 from sitl.vehicle.server import PX4_HOME
+from yardcore.energy import EnergyModel
 
 
 def _home(text: str) -> tuple[float, ...]:

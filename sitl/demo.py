@@ -46,11 +46,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from planner.atomic_io import read_json
-from planner.flight_log import FlightLogTail
 from sitl.errors import DemoError
+from sitl.frame_budget import measure_frame_cost, plan_camera, sustainable_fps
 from sitl.netns import LoopbackNamespace
 from sitl.px4_sitl import Px4Config, Px4Sitl, battery_params
+from yardcore.atomic_io import read_json
+from yardcore.flight_log import FlightLogTail
 
 log = logging.getLogger(__name__)
 
@@ -272,22 +273,6 @@ def warehouse_report(base_url: str, operator_token_file: Path) -> dict[str, Any]
     return {"yard": yard, "flights": flights, "url": f"{base_url}/yards/{DEMO_YARD_ID}"}
 
 
-def plan_camera(plan: dict[str, Any]) -> tuple[float, float, int, int]:
-    """(speed_m_s, along-track footprint in m, image_w_px, image_h_px) from plan.json.
-
-    plan.json gives the footprint at the stack tops (the tags' plane, where it is smallest);
-    along track is the image height, since the camera's long side lies across track.
-    """
-    try:
-        cam = plan["camera"]
-        w, h = (int(v) for v in cam["image_px"])
-        along_m = float(cam["footprint_h_m"] if cam.get("long_side", "across-track") == "across-track"
-                        else cam["footprint_w_m"])
-        return float(plan["speed_m_s"]), along_m, w, h
-    except (KeyError, TypeError, ValueError) as exc:
-        raise DemoError(f"plan.json lacks the camera block the demo needs ({exc})") from None
-
-
 def dock_of(plan: dict[str, Any]) -> tuple[float, float]:
     try:
         return float(plan["dock"]["lat"]), float(plan["dock"]["lon"])
@@ -318,7 +303,6 @@ async def camera_budget(config: DemoConfig, out: Path) -> float:
     """`config.max_fps`, or the frame rate this machine sustains for this scenario and plan."""
     if config.max_fps is not None:
         return config.max_fps
-    from sitl.frame_budget import measure_frame_cost, sustainable_fps
 
     log.info("measuring the frame budget")
     cost = await asyncio.to_thread(measure_frame_cost, out / "scenario.json", out / "plan.json",
@@ -461,8 +445,8 @@ def start_px4(binary: Path, namespace: LoopbackNamespace, out: Path, lat: float,
               factor: float, ports: Ports) -> Px4Sitl:
     """PX4 SIH at the dock in `namespace`, its battery draining as the plan's energy model
     expects, with one extra MAVLink link each for the scanner daemon and the camera."""
-    from planner.energy import power_w
     from planner.plan_io import read_plan
+    from yardcore.energy import power_w
 
     plan = read_plan(out / "plan.json")
     params = battery_params(plan.battery.capacity_wh, power_w(plan.energy, plan.speed_m_s))

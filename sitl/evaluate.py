@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from planner.camera import CameraModel, readable_altitude_m
 from sitl.errors import ScenarioError
 from sitl.scenario import Scenario
+from yardcore.camera import CameraModel, readable_altitude_m
 
 DEFAULT_MARGIN_M = 0.02
 
@@ -315,8 +315,8 @@ def run_eval_files(twin_path: str | os.PathLike[str], scenario_path: str | os.Pa
                    output_stem: str | os.PathLike[str] | None = None, tau_m: float | None = None,
                    margin_m: float = DEFAULT_MARGIN_M, label: str | None = None) -> str:
     """Evaluate files; write <stem>.json and <stem>.md atomically; return the Markdown."""
-    from planner.atomic_io import read_json, write_json_atomic, write_text_atomic
     from sitl.scenario_io import read_scenario
+    from yardcore.atomic_io import read_json, write_json_atomic, write_text_atomic
 
     tp = Path(twin_path)
     twin = read_json(tp, ScenarioError)

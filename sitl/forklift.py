@@ -14,8 +14,8 @@ import datetime as dt
 import random
 from typing import Any, Mapping
 
-from scanner.georef import offset_to_latlon
 from sitl.errors import ScenarioError
+from yardcore.geodesy import offset_to_latlon
 
 
 def next_day(twin: Mapping[str, Any], *, moved: int = 2, removed: int = 1, distance_m: float = 4.0,

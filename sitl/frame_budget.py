@@ -16,20 +16,20 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
-from planner.atomic_io import read_json
-from planner.camera import CameraModel
 from scanner.pipeline import Pipeline, PipelineConfig
 from scanner.timecode import draw_timecode
 from sitl.conditions import Condition, condition
-from sitl.demo import plan_camera
 from sitl.errors import DemoError
 from sitl.poses import load_flight_plan, sample_poses
 from sitl.render import Pose, Renderer, any_in_view
 from sitl.scenario_io import read_scenario
+from yardcore.atomic_io import read_json
+from yardcore.camera import CameraModel
 
 UTILISATION = 0.8
 SAMPLE_FRAMES = 8
@@ -56,6 +56,22 @@ class FrameCost:
         ms = [1000.0 * v for v in (self.total_s, self.render_s, self.encode_s, self.decode_s, self.scan_s)]
         return (f"{ms[0]:.0f} ms CPU per {self.image_w_px}x{self.image_h_px} frame (render {ms[1]:.0f}, "
                 f"encode {ms[2]:.0f}, decode {ms[3]:.0f}, scan {ms[4]:.0f})")
+
+
+def plan_camera(plan: dict[str, Any]) -> tuple[float, float, int, int]:
+    """(speed_m_s, along-track footprint in m, image_w_px, image_h_px) from plan.json.
+
+    plan.json gives the footprint at the stack tops (the tags' plane, where it is smallest);
+    along track is the image height, since the camera's long side lies across track.
+    """
+    try:
+        cam = plan["camera"]
+        w, h = (int(v) for v in cam["image_px"])
+        along_m = float(cam["footprint_h_m"] if cam.get("long_side", "across-track") == "across-track"
+                        else cam["footprint_w_m"])
+        return float(plan["speed_m_s"]), along_m, w, h
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DemoError(f"plan.json lacks the camera block the demo needs ({exc})") from None
 
 
 def sustainable_fps(cost: FrameCost, cores: int | None = None) -> float:

@@ -6,7 +6,7 @@ Geometry
     (nose up positive) and roll (right wing down positive), applied Z-Y-X as in MAVLink.
     Camera: fixed to the body, looking straight down (no gimbal, so roll and pitch tilt the
     view); image x = body right, image y = body backward, so at heading 0 the image is
-    north-up. Pinhole with the shared `planner.camera.CameraModel` intrinsics: fx = fy =
+    north-up. Pinhole with the shared `yardcore.camera.CameraModel` intrinsics: fx = fy =
     `focal_px`, principal point (W/2, H/2) in OpenCV pixel coordinates (pixel centres at
     integers), no distortion.
 
@@ -33,12 +33,11 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from planner.camera import CameraModel
 from sitl.conditions import PRESETS, Condition
 from sitl.errors import RenderError, ScenarioError
 from sitl.scenario import Product, Scenario, axis_unit, stack_corners_m, tag_corners_m
-from sitl.texture import (TagImage, damage_label, ground_texture, label_side_m, make_label,
-                          occlude_label, tag_pyramid)
+from sitl.texture import TagImage, damage_label, ground_texture, label_side_m, make_label, occlude_label, tag_pyramid
+from yardcore.camera import CameraModel
 
 MAX_TILT_DEG = 30.0
 BAR_DIAMETER_M = 0.04

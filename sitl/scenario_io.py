@@ -17,10 +17,10 @@ from typing import Any
 
 from shapely.geometry.base import BaseGeometry
 
-from planner.atomic_io import read_json, write_json_atomic
-from planner.frame import LocalFrame
 from sitl.errors import ScenarioError
 from sitl.scenario import ENVIRONMENTS, Product, RingSpec, Scenario, TagSpec
+from yardcore.atomic_io import read_json, write_json_atomic
+from yardcore.geodesy import LocalFrame
 
 SCHEMA_ID = "yardscan.scenario/1"
 MAX_SCENARIO_BYTES = 64 * 1024 * 1024

@@ -37,12 +37,12 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from planner.camera import CameraModel
 from scanner.timecode import draw_timecode
 from sitl.conditions import condition
 from sitl.errors import StreamError
 from sitl.render import Pose, Renderer
 from sitl.scenario import Scenario
+from yardcore.camera import CameraModel
 
 log = logging.getLogger(__name__)
 

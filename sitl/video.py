@@ -24,14 +24,14 @@ from pathlib import Path
 
 import cv2
 
-from planner.camera import CameraModel
 from sitl.conditions import condition
 from sitl.errors import RenderError, ScenarioError
 from sitl.poses import TimedPose, load_flight_plan, pose_to_wgs84, sample_poses
 from sitl.render import Renderer
 from sitl.scenario import Scenario
-from planner.atomic_io import write_json_atomic, write_text_atomic
 from sitl.scenario_io import read_scenario
+from yardcore.atomic_io import write_json_atomic, write_text_atomic
+from yardcore.camera import CameraModel
 
 log = logging.getLogger(__name__)
 

@@ -261,7 +261,7 @@ def test_onboard_alone_runs_the_daemon_and_plan_adds_the_planner(wheel: Path, tm
         assert r.returncode == 0, r.stderr[-3000:]
         loaded = json.loads(r.stdout)
         assert loaded["daemon"].startswith(str(venv_root)), loaded["daemon"]
-        heavy = set(loaded["modules"]) & set(NOT_ONBOARD.values())
+        heavy = set(loaded["modules"]) & (set(NOT_ONBOARD.values()) | {"planner", "sitl", "warehouse"})
         assert not heavy, heavy
         r = venv.run(work, "yard-scan", "--help")
         assert r.returncode == 0 and "run" in r.stdout, r.stderr[-2000:]

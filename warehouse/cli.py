@@ -112,8 +112,12 @@ def cmd_user_add(args: argparse.Namespace) -> int:
     if args.password_stdin:
         password = sys.stdin.readline().rstrip("\r\n")
     else:
+        # Without a terminal getpass would echo the password, or end in EOFError.
+        if not sys.stdin.isatty():
+            raise BadInput("no terminal to ask the password at: pipe it in with --password-stdin")
         password = getpass.getpass(f"password for {args.name}: ")
-        if getpass.getpass("again: ") != password:
+        again = getpass.getpass("again: ")
+        if again != password:
             raise BadInput("the two passwords differ")
     db = _open(args.db)
     try:

@@ -18,9 +18,10 @@ import numpy as np
 import shapely
 from shapely.geometry import mapping, shape
 
-from planner.frame import LocalFrame
+from planner.frame import geometry_to_local
 from warehouse.errors import BadTwinBody
 from warehouse.rules import Sighting
+from yardcore.geodesy import LocalFrame
 
 UNIX_MIN_S = 946_684_800.0  # 2000-01-01: a t_s below this is a clip-relative time, not a date
 CONFLICT_MIN_OBSERVATIONS = 2
@@ -171,7 +172,7 @@ def _seen_area(geom: Any, frame: LocalFrame) -> tuple[dict[str, Any] | None, sha
         return None, None, None
     try:
         area_ll = shape(geom)
-        local = shapely.make_valid(frame.geometry_to_local(area_ll))
+        local = shapely.make_valid(geometry_to_local(frame, area_ll))
     except (shapely.errors.ShapelyError, ValueError, TypeError, KeyError, AttributeError) as exc:
         raise BadTwinBody(f"seen_area is not a usable polygon: {exc}", path="/seen_area") from None
     if local.is_empty:

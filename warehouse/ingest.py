@@ -19,12 +19,12 @@ import shapely
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection
 
-from planner.frame import LocalFrame
 from warehouse import rules
 from warehouse.db import Database, lock_yard
 from warehouse.digest import FlightDigest, best_relations, digest_twin, twin_sha256
 from warehouse.state import add_events, event_row, load_products, state_of, upsert, write_products
 from warehouse.tables import changes, flight_relations, flights, relations, sightings, twins, verifications
+from yardcore.geodesy import LocalFrame
 
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,15 @@ from sqlalchemy.engine import Connection
 
 from warehouse.errors import BadInput, NotFound
 from warehouse.tables import (
-    changes, events, flight_relations, flights, products, relations, sightings, verifications, yards,
+    changes,
+    events,
+    flight_relations,
+    flights,
+    products,
+    relations,
+    sightings,
+    verifications,
+    yards,
 )
 
 DEFAULT_LIMIT = 50

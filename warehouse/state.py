@@ -13,9 +13,9 @@ import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Connection
 
-from planner.frame import LocalFrame
 from warehouse import rules
 from warehouse.tables import events, products
+from yardcore.geodesy import LocalFrame
 
 _JSON = {"separators": (",", ":"), "ensure_ascii": False, "allow_nan": False}
 

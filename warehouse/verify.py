@@ -7,13 +7,13 @@ from typing import Any
 
 from sqlalchemy.engine import Connection
 
-from planner.frame import LocalFrame
 from warehouse import rules
 from warehouse.db import Database, lock_yard
 from warehouse.errors import BadInput, NotFound, PreconditionFailed, PreconditionRequired
 from warehouse.read import etag, get_product
 from warehouse.state import add_events, event_row, load_products, state_of, write_products
 from warehouse.tables import verifications
+from yardcore.geodesy import LocalFrame
 
 MAX_NOTE_CHARS = 2000
 

@@ -11,6 +11,7 @@ from shapely.geometry import mapping
 from sqlalchemy.engine import Connection
 
 from planner.errors import YardError
+from planner.frame import geometry_to_wgs84
 from planner.geojson_io import load_yard
 from planner.model import Yard
 from warehouse.auth import check_name
@@ -29,8 +30,8 @@ def read_yard_file(path: Path) -> tuple[Yard, str]:
     dock_lon, dock_lat = yard.dock_lonlat
     features: list[dict[str, Any]] = [
         {"type": "Feature", "properties": {"role": "yard", "name": yard.name},
-         "geometry": mapping(f.geometry_to_wgs84(yard.boundary))},
-        *({"type": "Feature", "properties": {"role": "no-fly"}, "geometry": mapping(f.geometry_to_wgs84(o))}
+         "geometry": mapping(geometry_to_wgs84(f, yard.boundary))},
+        *({"type": "Feature", "properties": {"role": "no-fly"}, "geometry": mapping(geometry_to_wgs84(f, o))}
           for o in yard.obstacles),
         {"type": "Feature", "properties": {"role": "dock"},
          "geometry": {"type": "Point", "coordinates": [dock_lon, dock_lat]}},

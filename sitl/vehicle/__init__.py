@@ -40,8 +40,11 @@ downloads, clear and set-current. The MAVLink framing, CRCs and message definiti
 pymavlink's; only the vehicle's protocol state machines are ours.
 
 Modules: `physics` (pure kinematics), `battery` (pure pack model), `px4` (modes, parameters,
-mission rules, feasibility), `autopilot` (commander + navigator, no I/O), `mission_protocol`
-(sans-I/O transfer state machine), `link` (UDP), `server` (`SimVehicle`, the asyncio edge).
+mission rules, feasibility), `autopilot` (commander + navigator, no I/O), `messages` (pure
+builders of the outgoing MAVLink messages from a `VehicleState` snapshot), `commands` (sans-I/O
+COMMAND_LONG/COMMAND_INT, SET_MODE and parameter protocol), `mission_protocol` (sans-I/O
+transfer state machine), `link` (UDP), `server` (`SimVehicle`, the asyncio edge: links, clock
+loop, send schedule, track log).
 """
 
 from __future__ import annotations

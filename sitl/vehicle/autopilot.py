@@ -1,8 +1,9 @@
 """The simulated PX4: commander (arming, modes, failsafes) and navigator (missions, RTL, land).
 
 No sockets, no clocks: `Autopilot.step()` advances simulated time by one fixed physics step,
-and commands are plain method calls returning a MAV_RESULT. The MAVLink edge
-(`sitl.vehicle.server`) turns messages into these calls and `drain_events()` into messages.
+and commands are plain method calls returning a MAV_RESULT. On the MAVLink side `commands`
+and `mission_protocol` turn messages into these calls, `messages` turns `snapshot()` and the
+events of `drain_events()` into messages, and `server` carries them over the links.
 Everything random comes from one `random.Random(seed)`, drawn once per step, so a run is a
 function of the seed and of the step at which each command arrives.
 """
@@ -18,14 +19,26 @@ from typing import Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from planner.energy import G_M_S2, EnergyModel, power_w
 from sitl.vehicle import battery as bat
 from sitl.vehicle.physics import (
-    Kinematics, Limits, Setpoint, Wind, airspeed_m_s, rest, step, stopping_point, to_global, to_local,
+    Kinematics,
+    Limits,
+    Setpoint,
+    Wind,
+    airspeed_m_s,
+    rest,
+    step,
+    stopping_point,
 )
 from sitl.vehicle.px4 import (
-    PARAMS, MissionItem, ParamSpec, Px4Mode, feasibility_error,
+    PARAMS,
+    MissionItem,
+    ParamSpec,
+    Px4Mode,
+    feasibility_error,
 )
+from yardcore.energy import G_M_S2, EnergyModel, power_w
+from yardcore.geodesy import latlon_to_offset, offset_to_latlon
 
 DOCK_RADIUS_M = 2.0
 GPS_NOISE_CORRELATION_S = 20.0
@@ -133,8 +146,9 @@ class CoreConfig:
 
 @dataclass(frozen=True)
 class VehicleState:
-    """Immutable snapshot of the simulated vehicle. Positions are what GLOBAL_POSITION_INT
-    reports (truth plus GPS noise); `east_m`/`north_m`/`up_m` are the truth around the origin."""
+    """Immutable snapshot of the simulated vehicle, and all the state `messages` builds the
+    telemetry from. Positions are what GLOBAL_POSITION_INT reports (truth plus GPS noise);
+    `east_m`/`north_m`/`up_m` are the truth around the origin."""
 
     sim_time_s: float
     lat_deg: float
@@ -149,13 +163,16 @@ class VehicleState:
     v_up_m_s: float
     ground_speed_m_s: float
     heading_deg: float
+    yaw_rate_deg_s: float
     roll_deg: float
     pitch_deg: float
+    airspeed_m_s: float  # horizontal, relative to the air mass (VFR_HUD)
     armed: bool
     mode: Px4Mode
     landed: bool
     landed_state: LandedState
     home_set: bool
+    home: tuple[float, float, float] | None  # lat_deg, lon_deg, alt_m AMSL once set (HOME_POSITION)
     ready: bool
     battery_soc: float
     battery_energy_wh: float
@@ -170,6 +187,7 @@ class VehicleState:
     mission_seq: int
     mission_count: int
     mission_finished: bool
+    mission_started: bool
     mission_state: MissionState
 
     @property
@@ -276,8 +294,8 @@ class Autopilot:
     def reported_position(self) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m AMSL) as the estimator reports it: truth plus GPS noise."""
         err_e, err_n, err_u = self._gps_error
-        lat, lon = to_global(self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.kin.east_m + err_e,
-                             self.kin.north_m + err_n)
+        lat, lon = offset_to_latlon(self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.kin.east_m + err_e,
+                                    self.kin.north_m + err_n)
         return lat, lon, self.cfg.home_alt_m + self.kin.up_m + err_u
 
     def home_alt_m(self) -> float:
@@ -297,15 +315,17 @@ class Autopilot:
             east_m=self.kin.east_m, north_m=self.kin.north_m, up_m=self.kin.up_m,
             v_east_m_s=self.kin.v_east_m_s, v_north_m_s=self.kin.v_north_m_s, v_up_m_s=self.kin.v_up_m_s,
             ground_speed_m_s=self.kin.ground_speed_m_s, heading_deg=self.kin.heading_deg,
-            roll_deg=self.kin.roll_deg, pitch_deg=self.kin.pitch_deg,
+            yaw_rate_deg_s=self.kin.yaw_rate_deg_s, roll_deg=self.kin.roll_deg, pitch_deg=self.kin.pitch_deg,
+            airspeed_m_s=airspeed_m_s(self.kin, self.cfg.wind),
             armed=self.armed, mode=self.mode, landed=self.landed, landed_state=self.landed_state(),
-            home_set=self.home is not None, ready=self.ready,
+            home_set=self.home is not None, home=self.home, ready=self.ready,
             battery_soc=bat.soc(self.cfg.battery, b), battery_energy_wh=b.energy_wh, battery_voltage_v=b.voltage_v,
             battery_current_a=b.current_a, battery_consumed_wh=b.consumed_wh, battery_consumed_mah=b.consumed_mah,
             battery_warning=self.battery_warning, charging=b.charging, power_w=self.power_w,
             battery_remaining_pct=bat.remaining_pct(self.battery_remaining()),
             mission_seq=self.mission_current, mission_count=len(self.mission),
-            mission_finished=self.mission_finished, mission_state=self.mission_state(),
+            mission_finished=self.mission_finished, mission_started=self.mission_started,
+            mission_state=self.mission_state(),
         )
 
     # ------------------------------------------------------------------ commands
@@ -363,7 +383,7 @@ class Autopilot:
         """DO_REPOSITION: hold at a new point (MAVSDK's goto_location)."""
         if self.landed or not self.ready:
             return DENIED
-        east, north = to_local(self.cfg.home_lat_deg, self.cfg.home_lon_deg, lat_deg, lon_deg)
+        east, north = latlon_to_offset(self.cfg.home_lat_deg, self.cfg.home_lon_deg, lat_deg, lon_deg)
         up = self.kin.up_m if not math.isfinite(alt_amsl_m) else max(alt_amsl_m - self.cfg.home_alt_m, 1.0)
         self._enter_mode(Px4Mode.AUTO_LOITER)
         self._target = (east, north, up)
@@ -380,7 +400,7 @@ class Autopilot:
         if not self.ready:
             return TEMPORARILY_REJECTED
         self.home = (lat_deg, lon_deg, alt_amsl_m)
-        self._home_local = to_local(self.cfg.home_lat_deg, self.cfg.home_lon_deg, lat_deg, lon_deg)
+        self._home_local = latlon_to_offset(self.cfg.home_lat_deg, self.cfg.home_lon_deg, lat_deg, lon_deg)
         self._events.append(HomeSet())
         return ACCEPTED
 
@@ -728,7 +748,7 @@ class Autopilot:
 
     def _item_target(self, item: MissionItem) -> tuple[float, float, float]:
         if item.has_position:
-            east, north = to_local(self.cfg.home_lat_deg, self.cfg.home_lon_deg, item.lat_deg, item.lon_deg)
+            east, north = latlon_to_offset(self.cfg.home_lat_deg, self.cfg.home_lon_deg, item.lat_deg, item.lon_deg)
         else:
             east, north = self._target[0], self._target[1]
         if item.relative_alt:

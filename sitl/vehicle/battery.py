@@ -1,7 +1,7 @@
 """A LiPo pack: energy bookkeeping, open-circuit voltage curve and sag under load.
 
 Pure functions on a frozen `BatteryState`. Discharge removes exactly ``power_w · dt`` from the
-stored energy, the quantity `planner.energy` integrates, so planned and flown energy agree; the
+stored energy, the quantity `yardcore.energy` integrates, so planned and flown energy agree; the
 voltage only shapes what BATTERY_STATUS reports (terminal voltage and current).
 
 * open-circuit cell voltage: a piecewise-linear LiPo curve over the state of charge;

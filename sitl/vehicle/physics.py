@@ -13,8 +13,8 @@ Pure functions on frozen values, advanced with a fixed step so a run is reproduc
 Wind does not push the vehicle off track (PX4's position controller compensates for it); it
 changes the *airspeed*, which is what the energy model's drag term depends on.
 
-Positions convert to WGS84 with a local tangent plane using the ellipsoid's meridional and
-prime-vertical radii at home: error below 1 cm over the ±2 km of a yard.
+Positions are metres east and north of home; the vehicle turns them into WGS84 with
+`yardcore.geodesy`, the geodesy every package shares.
 """
 
 from __future__ import annotations
@@ -22,10 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from planner.energy import G_M_S2
+from yardcore.energy import G_M_S2
 
-WGS84_A_M = 6378137.0
-WGS84_E2 = 6.69437999014e-3
 _DRAG_TILT_PER_M2_S2 = 0.0035  # tan(tilt) per (m/s)²: ~5° of lean at 12 m/s of airspeed
 _SPEED_FOR_TRACK_HEADING_M_S = 1.0
 _POSITION_GAIN_PER_S = 1.0  # final approach: commanded speed = gain · distance
@@ -211,27 +209,3 @@ def _tilt_deg(heading_deg: float, acc_e: float, acc_n: float, air_e: float, air_
     forward = tilt_e * math.sin(h) + tilt_n * math.cos(h)
     right = tilt_e * math.cos(h) - tilt_n * math.sin(h)
     return math.degrees(math.atan(right)), -math.degrees(math.atan(forward))
-
-
-def _radii_m(lat_deg: float) -> tuple[float, float]:
-    s = math.sin(math.radians(lat_deg))
-    w = 1.0 - WGS84_E2 * s * s
-    meridional = WGS84_A_M * (1.0 - WGS84_E2) / (w * math.sqrt(w))
-    prime_vertical = WGS84_A_M / math.sqrt(w)
-    return meridional, prime_vertical
-
-
-def to_global(home_lat_deg: float, home_lon_deg: float, east_m: float, north_m: float) -> tuple[float, float]:
-    """(lat_deg, lon_deg) of a point `east_m`, `north_m` from home."""
-    meridional, prime_vertical = _radii_m(home_lat_deg)
-    lat = home_lat_deg + math.degrees(north_m / meridional)
-    lon = home_lon_deg + math.degrees(east_m / (prime_vertical * math.cos(math.radians(home_lat_deg))))
-    return lat, lon
-
-
-def to_local(home_lat_deg: float, home_lon_deg: float, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-    """(east_m, north_m) of a WGS84 point relative to home; the inverse of `to_global`."""
-    meridional, prime_vertical = _radii_m(home_lat_deg)
-    north = math.radians(lat_deg - home_lat_deg) * meridional
-    east = math.radians(lon_deg - home_lon_deg) * prime_vertical * math.cos(math.radians(home_lat_deg))
-    return east, north

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.vehicle.physics import to_local
+from yardcore.geodesy import latlon_to_offset
 
 
 class Px4Mode(enum.Enum):
@@ -195,7 +195,7 @@ def first_waypoint_distance_m(items: Sequence[MissionItem], lat_deg: float, lon_
     """Horizontal distance from (lat, lon) to the mission's first positioned item, if any."""
     for item in items:
         if item.command in NAV_POSITION_COMMANDS and item.has_position:
-            east, north = to_local(lat_deg, lon_deg, item.lat_deg, item.lon_deg)
+            east, north = latlon_to_offset(lat_deg, lon_deg, item.lat_deg, item.lon_deg)
             return math.hypot(east, north)
     return None
 

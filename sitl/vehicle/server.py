@@ -1,11 +1,19 @@
 """`SimVehicle`: the simulated autopilot on its MAVLink links, run on an asyncio loop.
 
+The asyncio edge of the vehicle: the links (`link`), the clock loop, the send schedule, the
+track log and the state-change log. What the messages say is `messages` (pure builders from a
+`VehicleState` snapshot); what a command, SET_MODE or parameter request does is `commands`, and
+the mission protocol is `mission_protocol`; this module routes datagrams to them and sends
+their replies on the link the request came in on.
+
 The clock loop advances `Autopilot` in fixed physics steps until simulated time reaches
 ``speed_factor × wall time``, then sends the telemetry that fell due and the events the steps
-produced. Telemetry rates are set in simulated time (PX4's stream rates), then capped in wall
-time (`VehicleConfig.telemetry_max_hz`) so a high speed factor does not flood the sockets.
-Commands, parameters and the mission protocol are answered as soon as a datagram arrives,
-between two physics steps.
+produced. Telemetry rates are set in simulated time (PX4's stream rates, changed by
+SET_MESSAGE_INTERVAL), then capped in wall time (`VehicleConfig.telemetry_max_hz`; 10 Hz at
+most for the slow streams) so a high speed factor does not flood the sockets. Commands,
+parameters and the mission protocol are answered as soon as a datagram arrives, between two
+physics steps; the events a command produced (status texts, a new home) go out before its
+COMMAND_ACK.
 """
 
 from __future__ import annotations
@@ -17,7 +25,6 @@ import json
 import logging
 import math
 import os
-import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,41 +32,50 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from planner.energy import EnergyModel
 from sitl.errors import ScenarioError, SimulationError
 from sitl.vehicle import battery as bat
+from sitl.vehicle import commands, messages
 from sitl.vehicle.autopilot import (
-    ACCEPTED, BATTERY_MODELS, DENIED, FORCE_MAGIC, UNSUPPORTED, Autopilot, BatteryModel, BatteryWarning,
-    CameraTriggered, CoreConfig, HomeSet, ItemReached, MissionCurrentChanged, StatusText, VehicleState, param_specs,
+    BATTERY_MODELS,
+    Autopilot,
+    BatteryModel,
+    BatteryWarning,
+    CameraTriggered,
+    CoreConfig,
+    HomeSet,
+    ItemReached,
+    MissionCurrentChanged,
+    StatusText,
+    VehicleState,
+    param_specs,
 )
 from sitl.vehicle.link import MavlinkLink, parse_out_url
+from sitl.vehicle.messages import COMPONENT_ID, Airframe
 from sitl.vehicle.mission_protocol import MissionProtocol, Peer
-from sitl.vehicle.physics import Wind, airspeed_m_s
-from sitl.vehicle.px4 import PARAMS, Px4Mode, decode_param_value, encode_param_value
+from sitl.vehicle.physics import Wind
+from yardcore.energy import EnergyModel
 
 log = logging.getLogger("sitl.vehicle")
 
 DEFAULT_OUTS = ("udpout://127.0.0.1:14540", "udpout://127.0.0.1:14550")
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (PX4_HOME_LAT/LON/ALT)
-COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 CATCH_UP_WALL_S = 0.25  # after a stall longer than this, simulated time slips instead of jumping
-PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-)
-_SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY | mavlink.MAV_SYS_STATUS_PREARM_CHECK
-)
 _STATUS_SEVERITY_LOG = {mavlink.MAV_SEVERITY_CRITICAL: logging.WARNING, mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
+# The send schedule: each streamed message's default rate in simulated Hz, and whether it keeps
+# the full wall-clock cap (else at most 10 Hz wall). The builders are `messages.TELEMETRY`'s.
+_STREAMS: tuple[tuple[int, float, bool], ...] = (
+    (mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0, False),
+    (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0, False),
+    (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0, False),
+    (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0, True),
+    (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0, True),
+    (mavlink.MAVLINK_MSG_ID_ATTITUDE, 20.0, True),
+    (mavlink.MAVLINK_MSG_ID_VFR_HUD, 4.0, False),
+    (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0, False),
+    (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0, False),
+    (mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0, False),
+    (mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5, False),
+)
 
 
 @dataclass(frozen=True)
@@ -135,6 +151,9 @@ class VehicleConfig:
             params=dict(self.params),
         )
 
+    def airframe(self) -> Airframe:
+        return Airframe.of(self.core(), self.system_id)
+
 
 @dataclass(frozen=True)
 class TrackPoint:
@@ -153,11 +172,10 @@ class TrackPoint:
 
 @dataclass
 class _Stream:
-    name: str
     msg_id: int
     default_hz: float
     wall_cap_hz: float
-    build: Callable[[], Any | None]
+    build: messages.Builder
     interval_s: float = 0.0  # simulated; <= 0 disables
     next_sim_s: float = 0.0
     last_wall_s: float = -1e9
@@ -169,6 +187,7 @@ class SimVehicle:
     def __init__(self, config: VehicleConfig) -> None:
         self.config = config
         self.core = Autopilot(config.core())
+        self._airframe = config.airframe()
         self._links = [MavlinkLink(i, parse_out_url(url), config.system_id, COMPONENT_ID, self._on_message)
                        for i, url in enumerate(config.outs)]
         self._missions = MissionProtocol(self.core, on_stored=self._on_plan_stored)
@@ -416,38 +435,32 @@ class SimVehicle:
                 candidate.send(msg)
 
     def _publish_events(self) -> None:
+        state: VehicleState | None = None
         for event in self.core.drain_events():
             if isinstance(event, ItemReached):
-                self._send(mavlink.MAVLink_mission_item_reached_message(event.seq))
-            elif isinstance(event, MissionCurrentChanged):
-                self._send(self._mission_current())
+                self._send(messages.mission_item_reached(event.seq))
             elif isinstance(event, StatusText):
                 log.log(_STATUS_SEVERITY_LOG.get(event.severity, logging.INFO), "px4: %s", event.text)
-                for msg in self._statustext(event.severity, event.text):
+                texts, self._statustext_id = messages.statustext(event.severity, event.text, self._statustext_id)
+                for msg in texts:
                     self._send(msg)
             elif isinstance(event, CameraTriggered):
-                self._send(mavlink.MAVLink_camera_trigger_message(int(event.time_s * 1e6), event.seq))
-            elif isinstance(event, HomeSet):
-                self._send(self._home_position())
-
-    def _statustext(self, severity: int, text: str) -> list[Any]:
-        """STATUSTEXT messages for `text`: one, or MAVLink 2 chunks (id, chunk_seq) beyond 50 bytes."""
-        data = text.encode("ascii", errors="replace")
-        if len(data) <= 50:
-            return [mavlink.MAVLink_statustext_message(severity, data)]
-        self._statustext_id = self._statustext_id % 65535 + 1
-        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
-        if len(chunks[-1]) == 50:
-            chunks.append(b"")  # a short chunk ends the text
-        return [mavlink.MAVLink_statustext_message(severity, chunk, self._statustext_id, seq)
-                for seq, chunk in enumerate(chunks)]
+                self._send(messages.camera_trigger(event.time_s, event.seq))
+            elif isinstance(event, MissionCurrentChanged | HomeSet):
+                if state is None:
+                    state = self.core.snapshot()
+                build = messages.mission_current if isinstance(event, MissionCurrentChanged) else messages.home_position
+                self._send(build(state, self._airframe))
 
     def _send_streams(self, now: float) -> None:
         sim = self.core.time_s
+        state: VehicleState | None = None
         for stream in self._streams.values():
             if stream.interval_s <= 0 or sim < stream.next_sim_s or now - stream.last_wall_s < 1.0 / stream.wall_cap_hz:
                 continue
-            msg = stream.build()
+            if state is None:  # one snapshot for all the messages due at this tick
+                state = self.core.snapshot()
+            msg = stream.build(state, self._airframe)
             if msg is None:
                 continue
             stream.next_sim_s = sim + stream.interval_s
@@ -457,161 +470,18 @@ class SimVehicle:
     def _make_streams(self) -> dict[int, _Stream]:
         cap = self.config.telemetry_max_hz
         slow_cap = min(cap, 10.0)
-        specs = [
-            ("HEARTBEAT", mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0, slow_cap, self._heartbeat),
-            ("SYS_STATUS", mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0, slow_cap, self._sys_status),
-            ("EXTENDED_SYS_STATE", mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0, slow_cap, self._extended_sys_state),
-            ("GLOBAL_POSITION_INT", mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0, cap, self._global_position),
-            ("LOCAL_POSITION_NED", mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0, cap, self._local_position),
-            ("ATTITUDE", mavlink.MAVLINK_MSG_ID_ATTITUDE, 20.0, cap, self._attitude),
-            ("VFR_HUD", mavlink.MAVLINK_MSG_ID_VFR_HUD, 4.0, slow_cap, self._vfr_hud),
-            ("GPS_RAW_INT", mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0, slow_cap, self._gps_raw),
-            ("BATTERY_STATUS", mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0, slow_cap, self._battery_status),
-            ("MISSION_CURRENT", mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0, slow_cap, self._mission_current),
-            ("HOME_POSITION", mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5, slow_cap, self._home_position),
-        ]
-        return {msg_id: _Stream(name, msg_id, hz, wall_cap, build, interval_s=1.0 / hz)
-                for name, msg_id, hz, wall_cap, build in specs}
+        return {msg_id: _Stream(msg_id, hz, cap if fast else slow_cap, messages.TELEMETRY[msg_id], interval_s=1.0 / hz)
+                for msg_id, hz, fast in _STREAMS}
 
-    # ------------------------------------------------------------------ message builders
-
-    def _time_boot_ms(self) -> int:
-        return int(self.core.time_s * 1000) & 0xFFFFFFFF
-
-    def _heartbeat(self) -> Any:
-        c = self.core
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if c.mode.is_auto:
-            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED \
-                | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-        elif c.mode is Px4Mode.MANUAL:
-            base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    def _set_interval(self, change: commands.IntervalChange) -> None:
+        stream = self._streams[change.msg_id]
+        if change.interval_us < 0:
+            stream.interval_s = 0.0
+        elif change.interval_us == 0:
+            stream.interval_s = 1.0 / stream.default_hz
         else:
-            base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if c.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if not c.ready:
-            status = mavlink.MAV_STATE_BOOT
-        elif c.armed and c.battery_warning >= BatteryWarning.CRITICAL:
-            status = mavlink.MAV_STATE_CRITICAL
-        else:
-            status = mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
-                                                 c.mode.custom_mode, status, 3)
-
-    def _sys_status(self) -> Any:
-        c = self.core
-        healthy = _SENSORS
-        if not c.ready:
-            healthy &= ~(mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-        elif c.home is None or c.battery_warning >= BatteryWarning.CRITICAL:
-            healthy &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        b = c.battery
-        current_ca = -1 if c.sih is not None else int(b.current_a * 100)  # -1: not measured (SIH)
-        return mavlink.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, healthy, 250, int(b.voltage_v * 1000), current_ca,
-            bat.remaining_pct(c.battery_remaining()), 0, 0, 0, 0, 0, 0)
-
-    def _extended_sys_state(self) -> Any:
-        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
-                                                          int(self.core.landed_state()))
-
-    def _global_position(self) -> Any | None:
-        c = self.core
-        if not c.ready:
-            return None
-        lat, lon, alt = c.reported_position()
-        k = c.kin
-        return mavlink.MAVLink_global_position_int_message(
-            self._time_boot_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            int(round((alt - c.home_alt_m()) * 1000)), int(k.v_north_m_s * 100), int(k.v_east_m_s * 100),
-            int(-k.v_up_m_s * 100), int(round(k.heading_deg * 100)) % 36000)
-
-    def _local_position(self) -> Any | None:
-        c = self.core
-        if not c.ready:
-            return None
-        k = c.kin
-        return mavlink.MAVLink_local_position_ned_message(self._time_boot_ms(), k.north_m, k.east_m, -k.up_m,
-                                                          k.v_north_m_s, k.v_east_m_s, -k.v_up_m_s)
-
-    def _attitude(self) -> Any:
-        k = self.core.kin
-        yaw = math.radians(k.heading_deg)
-        if yaw > math.pi:
-            yaw -= 2 * math.pi
-        return mavlink.MAVLink_attitude_message(self._time_boot_ms(), math.radians(k.roll_deg),
-                                                math.radians(k.pitch_deg), yaw, 0.0, 0.0,
-                                                math.radians(k.yaw_rate_deg_s))
-
-    def _vfr_hud(self) -> Any:
-        c = self.core
-        k = c.kin
-        throttle = int(min(100, 100 * c.power_w / (2.5 * c.cfg.energy.hover_w))) if c.armed else 0
-        return mavlink.MAVLink_vfr_hud_message(airspeed_m_s(k, c.cfg.wind), k.ground_speed_m_s,
-                                               int(k.heading_deg) % 360, throttle, c.cfg.home_alt_m + k.up_m,
-                                               k.v_up_m_s)
-
-    def _gps_raw(self) -> Any:
-        c = self.core
-        lat, lon, alt = c.reported_position()
-        k = c.kin
-        fix = mavlink.GPS_FIX_TYPE_3D_FIX if c.ready else mavlink.GPS_FIX_TYPE_NO_FIX
-        cog = int(math.degrees(math.atan2(k.v_east_m_s, k.v_north_m_s)) * 100) % 36000
-        return mavlink.MAVLink_gps_raw_int_message(int(c.time_s * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
-                                                   int(alt * 1000), 70, 100, int(k.ground_speed_m_s * 100), cog,
-                                                   16 if c.ready else 0)
-
-    def _battery_status(self) -> Any:
-        c = self.core
-        b = c.battery
-        spec = c.cfg.battery
-        cell_mv = min(int(b.voltage_v / spec.cells * 1000), 65534)
-        cells = [cell_mv] * min(spec.cells, 10) + [65535] * (10 - min(spec.cells, 10))
-        if b.charging:
-            charge_state = mavlink.MAV_BATTERY_CHARGE_STATE_CHARGING
-        else:
-            charge_state = {BatteryWarning.NONE: mavlink.MAV_BATTERY_CHARGE_STATE_OK,
-                            BatteryWarning.LOW: mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
-                            BatteryWarning.CRITICAL: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL,
-                            BatteryWarning.EMERGENCY: mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY}[c.battery_warning]
-        if c.sih is not None:
-            # SIH has no current sensor and no energy counter: MAVLink's "unknown" (-1) for current,
-            # consumed mAh and consumed energy, 0 ("not provided") for the time remaining, as PX4 sends.
-            current_ca, consumed_mah, consumed_hj, time_remaining = -1, -1, -1, 0
-        else:
-            current_ca, consumed_mah, consumed_hj = int(b.current_a * 100), int(b.consumed_mah), int(b.consumed_wh * 36)
-            time_remaining = int(b.energy_wh / c.power_w * 3600) if c.power_w > 1 else 0
-        return mavlink.MAVLink_battery_status_message(
-            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-            current_ca, consumed_mah, consumed_hj, bat.remaining_pct(c.battery_remaining()),
-            time_remaining, charge_state, [0, 0, 0, 0], 0, 0)
-
-    def _mission_current(self) -> Any:
-        c = self.core
-        total = len(c.mission)
-        mode = 1 if c.mode is Px4Mode.AUTO_MISSION else 2 if c.mission_started else 0
-        return mavlink.MAVLink_mission_current_message(c.mission_current, total if total else 65535,
-                                                       int(c.mission_state()), mode)
-
-    def _home_position(self) -> Any | None:
-        c = self.core
-        if c.home is None:
-            return None
-        lat, lon, alt = c.home
-        return mavlink.MAVLink_home_position_message(
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), 0.0, 0.0, 0.0,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(c.time_s * 1e6))
-
-    def _autopilot_version(self) -> Any:
-        uid = zlib.crc32(f"yardscan-sitl-{self.config.system_id}".encode())
-        return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
-                                                         [0] * 8, 0, 0, uid)
-
-    def _param_value(self, name: str) -> Any:
-        names = sorted(self.core.param_specs)
-        value, param_type = _encode_param(name, self.core.params[name])
-        return mavlink.MAVLink_param_value_message(name.encode(), value, param_type, len(names), names.index(name))
+            stream.interval_s = change.interval_us * 1e-6
+        stream.next_sim_s = self.core.time_s
 
     # ------------------------------------------------------------------ receiving
 
@@ -632,135 +502,31 @@ class SimVehicle:
             for reply_peer, reply in self._missions.handle(msg, peer, self._wall_now()):
                 self._send(reply, reply_peer.link)
             if kind == "MISSION_SET_CURRENT":
-                self._send(self._mission_current(), link.index)
+                self._send(messages.mission_current(self.core.snapshot(), self._airframe), link.index)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg, peer)
         elif kind.startswith("PARAM_"):
-            self._on_param(msg, link.index)
+            for reply in commands.handle_param(self.core, msg):
+                self._send(reply, link.index)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
-            self._send(mavlink.MAVLink_timesync_message(int(self.core.time_s * 1e9), msg.ts1), link.index)
+            self._send(messages.timesync(self.core.time_s, msg.ts1), link.index)
         elif kind == "SET_MODE":
-            self._set_custom_mode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+            commands.handle_set_mode(self.core, msg)
         self._publish_events()
-
-    def _on_param(self, msg: Any, link: int) -> None:
-        kind = msg.get_type()
-        specs = self.core.param_specs
-        if kind == "PARAM_REQUEST_LIST":
-            for name in sorted(specs):
-                self._send(self._param_value(name), link)
-            return
-        if kind == "PARAM_REQUEST_READ":
-            names = sorted(specs)
-            name = names[msg.param_index] if 0 <= msg.param_index < len(names) else msg.param_id
-        elif kind == "PARAM_SET":
-            name = msg.param_id
-            if name in specs:
-                value = _decode_param(name, msg.param_value, msg.param_type)
-                if value is not None:
-                    self.core.set_param(name, value)
-        else:
-            return
-        if name in specs:  # PX4 stays silent about parameters it does not have
-            self._send(self._param_value(name), link)
 
     def _on_command(self, msg: Any, peer: Peer) -> None:
-        if getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
+        reply = commands.handle_command(self.core, self._airframe, msg, self._streams.keys())
+        if reply is None:
             return
-        is_int = msg.get_type() == "COMMAND_INT"
-        params = (msg.param1, msg.param2, msg.param3, msg.param4,
-                  msg.x * 1e-7 if is_int else msg.param5, msg.y * 1e-7 if is_int else msg.param6,
-                  msg.z if is_int else msg.param7)
-        result, extra = self._command_result(msg.command, params)
-        self._publish_events()
-        self._send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, peer.system_id, peer.component_id),
-                   peer.link)
-        for reply in extra:
-            self._send(reply, peer.link)
-
-    def _command_result(self, command: int, p: tuple[float, ...]) -> tuple[int, list[Any]]:
-        c = self.core
-        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = abs(p[1] - FORCE_MAGIC) < 0.5
-            return (c.arm(force) if p[0] > 0.5 else c.disarm(force)), []
-        if command == mavlink.MAV_CMD_DO_SET_MODE:
-            return self._set_custom_mode(int(p[0]), int(p[1]), int(p[2])), []
-        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            return c.takeoff(p[6]), []
-        if command == mavlink.MAV_CMD_NAV_LAND:
-            return c.set_mode(Px4Mode.AUTO_LAND), []
-        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return c.set_mode(Px4Mode.AUTO_RTL), []
-        if command == mavlink.MAV_CMD_MISSION_START:
-            if math.isfinite(p[0]) and p[0] > 0 and not c.set_current_item(int(p[0])):
-                return DENIED, []
-            return c.set_mode(Px4Mode.AUTO_MISSION), []
-        if command == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
-            ok = c.set_current_item(int(p[0])) if math.isfinite(p[0]) and p[0] >= 0 else False
-            return (ACCEPTED if ok else DENIED), [self._mission_current()]
-        if command == mavlink.MAV_CMD_DO_REPOSITION:
-            return c.reposition(p[4], p[5], p[6]), []
-        if command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            return c.set_speed(p[1]), []
-        if command == mavlink.MAV_CMD_DO_SET_HOME:
-            return (c.set_home_here() if p[0] > 0.5 else c.set_home(p[4], p[5], p[6])), []
-        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(int(p[0]), p[1]), []
-        if command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                       mavlink.MAV_CMD_GET_HOME_POSITION):
-            msg_id = {mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                      mavlink.MAV_CMD_GET_HOME_POSITION: mavlink.MAVLINK_MSG_ID_HOME_POSITION}.get(command, int(p[0]))
-            reply = self._requested_message(msg_id)
-            if reply is None:
-                return (DENIED if msg_id in self._streams else UNSUPPORTED), []
-            return ACCEPTED, [reply]
-        return UNSUPPORTED, []
-
-    def _requested_message(self, msg_id: int) -> Any | None:
-        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return self._autopilot_version()
-        stream = self._streams.get(msg_id)
-        return stream.build() if stream else None
-
-    def _set_interval(self, msg_id: int, interval_us: float) -> int:
-        stream = self._streams.get(msg_id)
-        if stream is None:
-            return UNSUPPORTED
-        if interval_us < 0:
-            stream.interval_s = 0.0
-        elif interval_us == 0:
-            stream.interval_s = 1.0 / stream.default_hz
-        else:
-            stream.interval_s = interval_us * 1e-6
-        stream.next_sim_s = self.core.time_s
-        return ACCEPTED
-
-    def _set_custom_mode(self, base_mode: int, main_mode: int, sub_mode: int) -> int:
-        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return UNSUPPORTED
-        mode = Px4Mode.from_custom(main_mode, sub_mode)
-        if mode is None:
-            return UNSUPPORTED
-        if mode is Px4Mode.AUTO_TAKEOFF:
-            return self.core.takeoff()
-        return self.core.set_mode(mode)
+        if reply.interval is not None:
+            self._set_interval(reply.interval)
+        self._publish_events()  # what the command made the autopilot say goes out before the ACK
+        self._send(messages.command_ack(msg.command, reply.result, peer.system_id, peer.component_id), peer.link)
+        for extra in reply.messages:
+            self._send(extra, peer.link)
 
     def _on_plan_stored(self, mission_type: int, count: int) -> None:
         log.info("%s plan stored: %d items", {0: "mission", 1: "fence", 2: "rally"}.get(mission_type, "?"), count)
-
-
-def _encode_param(name: str, value: float) -> tuple[float, int]:
-    """`px4.encode_param_value`, also for the SIH battery parameters beside `px4.PARAMS` (floats)."""
-    if name in PARAMS:
-        return encode_param_value(name, value)
-    return float(value), mavlink.MAV_PARAM_TYPE_REAL32
-
-
-def _decode_param(name: str, raw: float, param_type: int) -> float | None:
-    """`px4.decode_param_value`, also for the SIH battery parameters beside `px4.PARAMS` (floats)."""
-    if name in PARAMS:
-        return decode_param_value(name, raw, param_type)
-    return float(raw) if param_type == mavlink.MAV_PARAM_TYPE_REAL32 and math.isfinite(raw) else None
 
 
 __all__ = ["DEFAULT_OUTS", "SimVehicle", "TrackPoint", "VehicleConfig"]

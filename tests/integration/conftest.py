@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 import shapely
 
-from planner.flight_log import FLIGHT_LOG_NAME, read_flight_log
 from planner.model import Plan
 from planner.plan_io import read_plan, write_plan
 from tests.conftest import free_udp_port
 from tests.planner.fly_fixtures import small_plan
+from yardcore.flight_log import FLIGHT_LOG_NAME, read_flight_log
 
 REPO = Path(__file__).resolve().parents[2]
 FLY_TIMEOUT_S = 120.0

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from planner.flight_log import read_flight_log
 from scanner.twin_io import read_twin
+from yardcore.flight_log import read_flight_log
 
 REPO = Path(__file__).resolve().parents[2]
 

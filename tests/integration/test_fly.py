@@ -10,15 +10,23 @@ import time
 
 import pytest
 
-from planner.energy import power_w
 from planner.flight_state import load_state
 from sitl.px4_sitl import battery_params
 from sitl.vehicle import SimVehicle
 from tests.conftest import free_udp_port
 from tests.integration.conftest import (
-    assert_no_sortie_twice, events, finish, fly, kill, plan_dir, sim_config, start_fly,
-    track_coverage, wait_for_event,
+    assert_no_sortie_twice,
+    events,
+    finish,
+    fly,
+    kill,
+    plan_dir,
+    sim_config,
+    start_fly,
+    track_coverage,
+    wait_for_event,
 )
+from yardcore.energy import power_w
 
 pytestmark = pytest.mark.slow
 

@@ -21,7 +21,15 @@ from pymavlink import mavutil
 from planner.flight_state import load_state
 from sitl.vehicle import SimVehicle
 from tests.integration.conftest import (
-    distance_m, events, finish, fly, kill, plan_dir, sim_config, start_fly, track_coverage,
+    distance_m,
+    events,
+    finish,
+    fly,
+    kill,
+    plan_dir,
+    sim_config,
+    start_fly,
+    track_coverage,
 )
 
 pytestmark = pytest.mark.slow

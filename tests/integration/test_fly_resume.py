@@ -12,8 +12,16 @@ from planner.flight_state import load_state
 from sitl.vehicle import SimVehicle
 from sitl.vehicle.px4 import Px4Mode
 from tests.integration.conftest import (
-    assert_no_sortie_twice, events, finish, fly, kill, plan_dir, sim_config, start_fly,
-    track_coverage, wait_for_event,
+    assert_no_sortie_twice,
+    events,
+    finish,
+    fly,
+    kill,
+    plan_dir,
+    sim_config,
+    start_fly,
+    track_coverage,
+    wait_for_event,
 )
 
 pytestmark = pytest.mark.slow

@@ -8,11 +8,18 @@ from pathlib import Path
 import pytest
 
 from planner.cli import build_parser, exit_code, main
-from planner.errors import (InfeasiblePlan, ParameterError, PlanFileError, PlannerError, UploadRejected,
-                            VehicleError, VehicleUnreachable, YardError)
+from planner.errors import (
+    InfeasiblePlan,
+    ParameterError,
+    PlanFileError,
+    PlannerError,
+    UploadRejected,
+    VehicleError,
+    VehicleUnreachable,
+    YardError,
+)
 from planner.plan_io import read_plan
-
-from .conftest import BAD, MISSIONS
+from tests.planner.conftest import BAD, MISSIONS
 
 
 def test_error_hierarchy_and_exit_codes() -> None:

@@ -1,5 +1,5 @@
 """The executor against a fake vehicle behind the `Vehicle` Protocol: upload checks, dry run,
-arming failures and the resume of a sortie that never took off."""
+arming failures and the resume of a sortie that never took off; and its flown track."""
 
 from __future__ import annotations
 
@@ -10,18 +10,18 @@ import pytest
 
 from planner import flight_state as fs
 from planner.errors import UploadRejected, VehicleError
-from planner.flight_log import FlightLog, read_flight_log
-from planner.fly import Flight, FlyOptions, NullProgress, StopControl
+from planner.fly import Flight, FlownTrack, FlyOptions, NullProgress, StopControl
 from planner.mission import MissionItem
 from planner.vehicle import TrackSample, VehicleStatus
 from tests.planner.fly_fixtures import small_plan
+from yardcore.flight_log import FlightLog, read_flight_log
 
 
 class FakeVehicle:
     """A vehicle on the ground at the dock, ready and charged; it records what it is asked."""
 
     def __init__(self, plan, corrupt_readback: bool = False, refuse_arm: bool = False,
-                 upload_timeouts: int = 0) -> None:
+                 upload_timeouts: int = 0, refuse_upload: bool = False) -> None:
         lon, lat = plan.yard.dock_lonlat
         self._status = VehicleStatus(
             connected=True, landed_state="on_ground", flight_mode="hold", lat_deg=lat,
@@ -34,6 +34,7 @@ class FakeVehicle:
         self.corrupt_readback = corrupt_readback
         self.refuse_arm = refuse_arm
         self.upload_timeouts = upload_timeouts  # the first this many uploads time out
+        self.refuse_upload = refuse_upload
 
     def status(self) -> VehicleStatus:
         # The vehicle clock runs on, so the warm-up margin passes.
@@ -54,6 +55,8 @@ class FakeVehicle:
         self.uploads += 1
         if self.uploads <= self.upload_timeouts:
             raise VehicleError("mission upload failed: TIMEOUT")
+        if self.refuse_upload:
+            raise UploadRejected("vehicle rejected the mission: INVALID_SEQUENCE")
         self.mission = list(items)
 
     async def download_mission(self) -> list[MissionItem]:
@@ -116,6 +119,18 @@ async def test_a_mission_upload_that_times_out_is_tried_three_times(tmp_path, ti
         with pytest.raises(VehicleError, match="TIMEOUT"):
             await flight.run()
     assert vehicle.uploads == uploads and vehicle.arm_calls == 0
+    retries = [e for e in read_flight_log(tmp_path / "flight-log.jsonl") if e["event"] == "upload_retry"]
+    assert [e["attempt"] for e in retries] == [1, 2]
+    assert all("TIMEOUT" in e["error"] for e in retries)
+
+
+async def test_a_refused_mission_is_not_uploaded_again(tmp_path):
+    vehicle = FakeVehicle(small_plan(), upload_timeouts=1, refuse_upload=True)
+    with pytest.raises(UploadRejected, match="INVALID_SEQUENCE"):
+        await _flight(tmp_path, vehicle, dry_run=True).run()
+    assert vehicle.uploads == 2  # one retry after the timeout, none after the refusal
+    assert [e["attempt"] for e in read_flight_log(tmp_path / "flight-log.jsonl")
+            if e["event"] == "upload_retry"] == [1]
 
 
 async def test_dry_run_from_a_later_sortie(tmp_path):
@@ -198,3 +213,13 @@ def test_a_stale_item_reached_from_the_previous_sortie_does_not_count(tmp_path):
     assert run.last_seq == 3  # from MISSION_CURRENT = 4, not from the stale 16
     assert run.pending_reached == [16]
     assert flight.state.active.last_reached == 1
+
+
+def test_the_flown_track_counts_only_airborne_metres_in_vehicle_time():
+    track = FlownTrack()
+    for k in range(101):  # 100 s at 5 m/s
+        track = track.extended(float(k), (5.0 * k, 0.0), 10.0, True)
+    assert track.length_m == pytest.approx(500.0)
+    assert track.extended(50.0, (0.0, 0.0), 10.0, True) is track  # older than the last sample
+    grounded = track.extended(200.0, (0.0, 0.0), 0.0, False)
+    assert grounded.length_m == track.length_m and grounded.last == (200.0, 0.0, 0.0, 0.0)

@@ -8,9 +8,9 @@ import os
 import pytest
 
 from planner import flight_state as fs
-from planner.flight_log import FlightLog, read_flight_log
 from planner.model import Route
 from tests.planner.fly_fixtures import small_plan
+from yardcore.flight_log import FlightLog, read_flight_log
 
 
 def _fresh():

@@ -5,16 +5,18 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from shapely.geometry import LineString, Point, shape
 
 from planner.cli import feature_lines, main
 from planner.errors import YardError
+from planner.frame import geometry_to_local
 from planner.geojson_io import MAX_FILE_BYTES, describe_feature, load_yard, parse_yard
 from planner.model import FeatureUse
 from planner.pipeline import PlanOptions, plan_yard
-
-from .conftest import BAD, MISSIONS, ROOT
+from planner.route import flyable_area
+from tests.planner.conftest import BAD, MISSIONS, ROOT
 
 EDITORS = ROOT / "tests" / "data" / "editors"
 
@@ -145,13 +147,13 @@ def _buildings(path: Path) -> list[Any]:
 def test_unlabelled_building_from_a_map_editor_is_avoided(name: str) -> None:
     path = EDITORS / f"{name}.geojson"
     yard = load_yard(path)
-    buildings = [yard.frame.geometry_to_local(b) for b in _buildings(path)]
+    buildings = [geometry_to_local(yard.frame, b) for b in _buildings(path)]
     assert len(yard.obstacles) == sum(len(getattr(b, "geoms", [b])) for b in buildings) >= 1
     assert 0.9e4 <= yard.area_m2 <= 0.93e4  # the yard is the big polygon, whatever the order
     plan = plan_yard(yard, PlanOptions(angle_deg=0.0))
     for b in buildings:
         assert yard.free_area.intersection(b).area < 1e-6
-        assert plan.flyable_area.intersection(b).area < 1e-6
+        assert flyable_area(plan.yard.free_area, plan.margin_m).intersection(b).area < 1e-6
         assert not any(b.intersects(Point(w.xy)) for w in plan.route.waypoints if w.kind == "sweep")
         for s in plan.sorties:
             assert LineString(s.xy).intersection(b).length < 1e-6

@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 import shapely
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from shapely.geometry import LineString
 
-from planner.camera import readable_altitude_m
 from planner.coverage import coverage_ratio, sweep_legs
-from planner.energy import power_w
 from planner.errors import InfeasiblePlan
 from planner.geojson_io import parse_yard
 from planner.model import Battery, Plan, Route
@@ -20,8 +19,9 @@ from planner.pipeline import PlanOptions, plan_yard
 from planner.route import PathFinder, entry_point, flyable_area, order_swaths
 from planner.sorties import route_of, split_route
 from planner.swaths import generate_swaths
-
-from .yardgen import random_yard_geojson
+from tests.planner.yardgen import random_yard_geojson
+from yardcore.camera import readable_altitude_m
+from yardcore.energy import power_w
 
 TOL_M = 1e-3
 yards = st.tuples(st.integers(0, 10_000), st.floats(5e3, 3e4), st.integers(0, 4), st.booleans(), st.booleans())

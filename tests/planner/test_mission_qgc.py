@@ -8,13 +8,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from planner.mission import (MISSION_SEQ_OFFSET, MissionItem, seq_for_waypoint, sortie_mission_items,
-                             waypoint_for_seq)
+from planner.mission import MISSION_SEQ_OFFSET, MissionItem, seq_for_waypoint, sortie_mission_items, waypoint_for_seq
 from planner.model import Plan
 from planner.outputs import write_outputs
 from planner.qgc import qgc_plan
-
-from ..conftest import free_udp_port
+from tests.conftest import free_udp_port
 
 mav = mavutil.mavlink
 

@@ -6,8 +6,7 @@ from planner.errors import ParameterError, YardError
 from planner.geojson_io import parse_yard
 from planner.model import Battery, Plan
 from planner.pipeline import PlanOptions, candidate_angles, plan_yard
-
-from .yardgen import ORIGIN
+from tests.planner.yardgen import ORIGIN
 
 
 def _yard(rects: list[tuple[float, float, float, float]], nofly: list[tuple[float, float, float, float]] = (),
@@ -87,7 +86,7 @@ def test_plan_totals_add_up(small_battery_plan: Plan) -> None:
 
 def test_yard_smaller_than_a_footprint_is_a_yard_error() -> None:
     from planner.geojson_io import load_yard
-    from .conftest import BAD
+    from tests.planner.conftest import BAD
     yard = load_yard(BAD / "tiny-yard.geojson")  # loads: the camera decides it is too small
     with pytest.raises(YardError, match="smaller than one camera footprint"):
         plan_yard(yard)

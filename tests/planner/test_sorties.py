@@ -4,15 +4,16 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shapely.geometry import box
 
-from planner.energy import EnergyModel, horizontal_energy_wh, hover_energy_wh, vertical_energy_wh
 from planner.errors import InfeasiblePlan, ParameterError
 from planner.model import Route, Sortie, Waypoint
 from planner.route import PathFinder, order_swaths
 from planner.sorties import FlightProfile, corner_count, plan_sorties, route_of, sortie_energy_wh, split_route
 from planner.swaths import generate_swaths
+from yardcore.energy import EnergyModel, horizontal_energy_wh, hover_energy_wh, vertical_energy_wh
 
 AREA = box(0, 0, 200, 60)
 DOCK = (0.0, 0.0)

@@ -15,7 +15,7 @@ import shapely
 from shapely.affinity import rotate, scale, translate
 from shapely.geometry import Polygon, box
 
-from planner.frame import LocalFrame
+from yardcore.geodesy import LocalFrame
 
 ORIGIN = LocalFrame(51.43, 6.76)
 

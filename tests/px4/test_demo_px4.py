@@ -10,10 +10,10 @@ import sys
 
 import pytest
 
-from planner.flight_log import read_flight_log
 from scanner.twin_io import read_twin
 from tests.integration.test_demo import REPO, tiny_yard
 from tests.px4.conftest import PX4_BIN
+from yardcore.flight_log import read_flight_log
 
 
 @pytest.mark.timeout(900)

@@ -9,7 +9,6 @@ import time
 
 import pytest
 
-from planner.energy import power_w
 from planner.flight_state import load_state
 from planner.geojson_io import parse_yard
 from planner.model import Battery
@@ -17,12 +16,19 @@ from planner.pipeline import PlanOptions, plan_yard
 from planner.plan_io import read_plan, write_plan
 from sitl.px4_sitl import battery_params
 from tests.integration.conftest import (
-    assert_no_sortie_twice, distance_m, events, finish, plan_dir, sorties_started,
-    track_coverage, wait_for_event,
+    assert_no_sortie_twice,
+    distance_m,
+    events,
+    finish,
+    plan_dir,
+    sorties_started,
+    track_coverage,
+    wait_for_event,
 )
 from tests.planner.fly_fixtures import small_yard_geojson
 from tests.px4.conftest import fly, start_fly, vehicle_timeout_s
 from tests.px4.mavlink_tools import AUTO_LAND, AUTO_MISSION, AUTO_RTL, Recorder, Relay
+from yardcore.energy import power_w
 
 pytestmark = pytest.mark.timeout(900)
 

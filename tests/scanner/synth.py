@@ -159,7 +159,7 @@ def sweep(yard_img: np.ndarray, frame_w: int = 1280, frame_h: int = 720, step_px
     The camera is nadir; a frame's image top points along the heading, so the crop is rotated
     by the heading. (lat0, lon0) is the yard image's top-left corner.
     """
-    from scanner.georef import offset_to_latlon
+    from yardcore.geodesy import offset_to_latlon
 
     H, W = yard_img.shape[:2]
     frames = []

@@ -26,8 +26,7 @@ from scanner.decode import (
 )
 from scanner.model import RawCode
 from scanner.pipeline import Pipeline, PipelineConfig
-
-from .synth import TagSpec, apply_lighting, background, draw_tag, grid_scene
+from tests.scanner.synth import TagSpec, apply_lighting, background, draw_tag, grid_scene
 
 DECODER = ZxingDecoder()
 

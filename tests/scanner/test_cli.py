@@ -14,8 +14,7 @@ import pytest
 
 from scanner.cli import main
 from scanner.twin_io import read_twin
-
-from .synth import TagSpec, apply_lighting, background, draw_tag, grid_scene, sweep, yard
+from tests.scanner.synth import TagSpec, apply_lighting, background, draw_tag, grid_scene, sweep, yard
 
 M_PER_PX = 0.2 / 105.0
 

@@ -19,15 +19,16 @@ import cv2
 import numpy as np
 import pytest
 
-from scanner.daemon import Daemon, DaemonConfig, pose_for
+from scanner.daemon import Daemon, pose_for
+from scanner.daemon_config import DaemonConfig, MavlinkConfig, OutputConfig, VideoConfig
 from scanner.mavlink_io import import_mavutil
 from scanner.model import Detection, FrameResult, Pose, Provenance, Tag
 from scanner.telemetry import FlightLogIndex, MissionState
 from scanner.timecode import draw_timecode
-from planner.atomic_io import write_bytes_atomic
 from scanner.upload import Uploader
 from scanner.video_io import open_source
 from tests.scanner.test_upload import Warehouse
+from yardcore.atomic_io import write_bytes_atomic
 
 PX4_AUTO_MISSION = (4 << 16) | (4 << 24)
 
@@ -97,7 +98,7 @@ async def test_folder_run_counts_corrupt_frames_and_writes_the_summary(tmp_path:
     src = frames_folder(tmp_path / "frames", [1, 1, None, 2, 0, 2, None])
     out = tmp_path / "twin.json"
     core = FakeCore()
-    daemon = Daemon(DaemonConfig(out=out), open_source(str(src)), core, write_twin=write_json)
+    daemon = Daemon(DaemonConfig(OutputConfig(out)), open_source(str(src)), core, write_twin=write_json)
     async with asyncio.timeout(10):
         twin = await daemon.run(install_signals=False)
     assert json.loads(out.read_text()) == twin
@@ -109,14 +110,14 @@ async def test_folder_run_counts_corrupt_frames_and_writes_the_summary(tmp_path:
 async def test_restart_continues_the_snapshot_without_loss(tmp_path: Path) -> None:
     out = tmp_path / "twin.json"
     first_src = frames_folder(tmp_path / "a", [1, 2, 3])
-    first = Daemon(DaemonConfig(out=out), open_source(str(first_src)), FakeCore(), write_twin=write_json)
+    first = Daemon(DaemonConfig(OutputConfig(out)), open_source(str(first_src)), FakeCore(), write_twin=write_json)
     async with asyncio.timeout(10):
         await first.run(install_signals=False)
     snapshot = json.loads(out.read_text())
 
     second_src = frames_folder(tmp_path / "b", [3, 4])
     core = FakeCore(snapshot)
-    second = Daemon(DaemonConfig(out=out), open_source(str(second_src)), core, write_twin=write_json,
+    second = Daemon(DaemonConfig(OutputConfig(out)), open_source(str(second_src)), core, write_twin=write_json,
                     previous=snapshot)
     async with asyncio.timeout(10):
         twin = await second.run(install_signals=False)
@@ -200,9 +201,9 @@ async def test_mission_keying_over_mavlink_and_upload_after_the_sortie(tmp_path:
     with Warehouse(fail_first=1) as server:
         uploader = Uploader(server.url, tmp_path / "outbox", token="t", backoff_initial_s=0.05)
         lines: list[str] = []
-        daemon = Daemon(DaemonConfig(out=out, snapshot_s=0.3, status_s=0.2), source, core,
-                        write_twin=write_json, mavlink_url=f"udpin://127.0.0.1:{udp_port}",
-                        uploader=uploader, on_status=lines.append)
+        config = DaemonConfig(OutputConfig(out, snapshot_s=0.3, status_s=0.2),
+                              mavlink=MavlinkConfig(url=f"udpin://127.0.0.1:{udp_port}"))
+        daemon = Daemon(config, source, core, write_twin=write_json, uploader=uploader, on_status=lines.append)
         async with asyncio.timeout(60):
             async with asyncio.TaskGroup() as tg:
                 task = tg.create_task(daemon.run(install_signals=False))
@@ -237,7 +238,7 @@ async def test_mission_keying_over_mavlink_and_upload_after_the_sortie(tmp_path:
 async def test_sigterm_flushes_the_twin_and_returns(tmp_path: Path) -> None:
     scene = {"product": 3}
     out = tmp_path / "twin.json"
-    daemon = Daemon(DaemonConfig(out=out, snapshot_s=60.0), LiveSource(scene), FakeCore(),
+    daemon = Daemon(DaemonConfig(OutputConfig(out, snapshot_s=60.0)), LiveSource(scene), FakeCore(),
                     write_twin=write_json)
     async with asyncio.timeout(15):
         async with asyncio.TaskGroup() as tg:
@@ -269,9 +270,10 @@ def test_pose_for_uses_the_flight_log_map_and_drops_stale_positions() -> None:
 @pytest.mark.timeout(30)
 async def test_frames_taken_while_yawing_fast_are_skipped(tmp_path: Path, udp_port: int) -> None:
     scene = {"product": 4}
-    daemon = Daemon(DaemonConfig(out=tmp_path / "twin.json", max_frames=40, max_yaw_rate_deg_s=30.0),
-                    LiveSource(scene, period_s=0.02), FakeCore(), write_twin=write_json,
-                    mavlink_url=f"udpin://127.0.0.1:{udp_port}")
+    config = DaemonConfig(OutputConfig(tmp_path / "twin.json"),
+                          video=VideoConfig(max_frames=40, max_yaw_rate_deg_s=30.0),
+                          mavlink=MavlinkConfig(url=f"udpin://127.0.0.1:{udp_port}"))
+    daemon = Daemon(config, LiveSource(scene, period_s=0.02), FakeCore(), write_twin=write_json)
     t0 = time.monotonic()
 
     async def yaw(rate_deg_s: float, seconds: float, task: asyncio.Task) -> None:
@@ -314,8 +316,9 @@ class TimecodedSource(LiveSource):
 @pytest.mark.parametrize("stamp_ms, expected_lat", [(5300, 47.0003), (None, 47.0019), (5350, 47.0019)])
 async def test_a_timecoded_frame_gets_the_pose_of_its_vehicle_time_however_late(
         tmp_path: Path, udp_port: int, stamp_ms: int | None, expected_lat: float) -> None:
-    daemon = Daemon(DaemonConfig(out=tmp_path / "twin.json", max_frames=5), TimecodedSource({"product": 0}, stamp_ms),
-                    FakeCore(), write_twin=write_json, mavlink_url=f"udpin://127.0.0.1:{udp_port}")
+    config = DaemonConfig(OutputConfig(tmp_path / "twin.json"), video=VideoConfig(max_frames=5),
+                          mavlink=MavlinkConfig(url=f"udpin://127.0.0.1:{udp_port}"))
+    daemon = Daemon(config, TimecodedSource({"product": 0}, stamp_ms), FakeCore(), write_twin=write_json)
     t0 = time.monotonic() - 3.0  # the telemetry of vehicle time 5300 ms arrived 2.1 s before any frame
     daemon.tracker.update({"mavpackettype": "HEARTBEAT", "type": 2, "autopilot": 12, "base_mode": 0x81,
                            "custom_mode": PX4_AUTO_MISSION}, t0)

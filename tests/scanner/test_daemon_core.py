@@ -3,7 +3,6 @@ per-waypoint summary, restart without loss, and `yard-scan run` as a process (SI
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import signal
@@ -18,12 +17,13 @@ import pytest
 import shapely
 from shapely.geometry import shape
 
-from planner.camera import CameraModel
-from scanner.daemon import Daemon, DaemonConfig, load_previous, make_core, write_twin
+from scanner.daemon import Daemon, load_previous, make_core, write_twin
+from scanner.daemon_config import CoreConfig, DaemonConfig, MavlinkConfig, OutputConfig
 from scanner.mavlink_io import import_mavutil
 from scanner.twin_io import read_twin, validate_twin
 from tests.scanner.synth import TagSpec, background, draw_tag
 from tests.scanner.test_daemon_video import MjpegServer
+from yardcore.camera import CameraModel
 
 FRAME_W, FRAME_H = 640, 480
 ZONE_PX = 600  # waypoint k covers frame centres in [600 (k - 1), 600 k)
@@ -100,21 +100,19 @@ class Autopilot(threading.Thread):
         link.close()
 
 
-def core_args() -> argparse.Namespace:
-    return argparse.Namespace(tag_size_m=0.20, tau_px=15.0, tau_m=None, id_pattern=None, hfov_deg=None,
-                              source="strip", tag_height_m=TAG_HEIGHT_M)
-
-
 TAG_HEIGHT_M = 1.5
+CORE = CoreConfig(tag_size_m=0.20, tau_px=15.0, tag_height_m=TAG_HEIGHT_M)
 
 
 async def fly(out: Path, canvas: np.ndarray, zones: tuple[int, int], port: int, previous=None) -> dict:
     mission = {"seq": zones[0]}
     autopilot = Autopilot(port, mission)
     autopilot.start()
-    daemon = Daemon(DaemonConfig(out=out, snapshot_s=0.5), StripFlight(canvas, *zones, mission),
-                    make_core(core_args(), previous), write_twin=write_twin, previous=previous,
-                    mavlink_url=f"udpin://127.0.0.1:{port}")
+    config = DaemonConfig(OutputConfig(out, snapshot_s=0.5), mavlink=MavlinkConfig(url=f"udpin://127.0.0.1:{port}"),
+                          core=CORE)
+    source = StripFlight(canvas, *zones, mission)
+    daemon = Daemon(config, source, make_core(config.core, previous, source.description), write_twin=write_twin,
+                    previous=previous)
     try:
         await asyncio.sleep(0.3)  # the link is up before the first frame
         async with asyncio.timeout(40):

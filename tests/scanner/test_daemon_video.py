@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+from scanner import video_io
 from scanner.video_io import (
     CapturedFrame,
     FrameReader,
@@ -53,6 +54,24 @@ class TimedSource:
 
     def close(self) -> None:
         pass
+
+
+async def test_a_live_source_that_cannot_be_opened_is_retried_after_0_5_s_doubling_to_5_s(monkeypatch) -> None:
+    pauses: list[float] = []
+
+    async def pause(stop: asyncio.Event, delay_s: float) -> bool:
+        pauses.append(delay_s)
+        if len(pauses) == 6:
+            stop.set()
+        return stop.is_set()
+
+    source = TimedSource(0.01, 0)
+    source.opened = 1  # every open from now on fails
+    monkeypatch.setattr(video_io, "sleep_unless_stopped", pause)
+    reader = FrameReader(source, LatestFrameQueue())
+    async with asyncio.timeout(10):
+        await reader.run(asyncio.Event())
+    assert pauses == [0.5, 1, 2, 4, 5, 5] and source.opened == 7
 
 
 async def test_latest_frame_wins_bounds_latency_when_processing_is_slow() -> None:

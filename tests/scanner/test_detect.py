@@ -11,8 +11,7 @@ from scanner.decode import DecodeConfig, PyzbarDecoder, find_tags
 from scanner.errors import BadImage, DecoderUnavailable
 from scanner.model import RawCode
 from scanner.pipeline import Pipeline, PipelineConfig, to_gray
-
-from .synth import TagSpec, apply_lighting, background, draw_tag, grid_scene
+from tests.scanner.synth import TagSpec, apply_lighting, background, draw_tag, grid_scene
 
 THOROUGH = Pipeline(PipelineConfig(tag_size_m=0.2, decode=DecodeConfig(thorough=True)))
 

@@ -10,15 +10,16 @@ import random
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
-from planner.camera import CameraModel
 from scanner.errors import BadTwin
 from scanner.footprint import SIMPLIFY_TOLERANCE_M, SeenArea, footprint_latlon, frame_footprint_m
-from scanner.georef import latlon_to_offset, offset_to_latlon
 from scanner.model import Pose
 from scanner.twin_io import validate_twin
+from yardcore.camera import CameraModel
+from yardcore.geodesy import latlon_to_offset, offset_to_latlon
 
 CAM = CameraModel()
 W, H = CAM.image_w_px, CAM.image_h_px

@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from planner.camera import CameraModel
-from scanner.georef import georeference, ground_offset_m, latlon_to_offset, offset_to_latlon
+from scanner.georef import georeference, ground_offset_m
 from scanner.model import Pose
+from yardcore.camera import CameraModel
+from yardcore.geodesy import latlon_to_offset, offset_to_latlon
 
 CAM = CameraModel()
 CX, CY = 3840 / 2, 2160 / 2

@@ -6,8 +6,8 @@ import pytest
 
 from scanner import graph as G
 from scanner.graph import EdgeTrust, TrustGraph, miss, observe
-from scanner.model import (Detection, Direction as D, FrameResult, GeoFix, Provenance, Rejected,
-                           RelationObservation, Tag)
+from scanner.model import Detection, FrameResult, GeoFix, Provenance, Rejected, RelationObservation, Tag
+from scanner.model import Direction as D
 from scanner.twin import build_twin, derive_relations
 
 R, L, UR, U, S = D.RIGHT, D.LEFT, D.UP_RIGHT, D.UP, D.SAME

@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-
 import scipy.sparse as sp
 
 from scanner.layout import INVERSE_BLOCK_COLUMNS, GeoAnchor, OffsetMeasurement, _inverse_diagonal, solve_layout

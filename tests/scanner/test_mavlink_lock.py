@@ -16,13 +16,16 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from scanner import mavlink_io
 from scanner.cli import main as yard_scan
-from scanner.daemon import Daemon, DaemonConfig
+from scanner.daemon import Daemon
+from scanner.daemon_config import DaemonConfig, MavlinkConfig, OutputConfig
 from scanner.errors import BadParameter
 from scanner.mavlink_io import MavlinkReader, import_mavutil
 from scanner.status import DaemonCounters, StatusView, format_status
@@ -140,7 +143,7 @@ def test_yard_scan_run_listens_on_loopback_and_takes_sysid(capsys) -> None:
     args = build_parser().parse_args(["run", "--source", "x", "--sysid", "7", "--compid", "1"])
     assert args.mavlink == "udpin://127.0.0.1:14550" and (args.sysid, args.compid) == (7, 1)
     assert yard_scan(["run", "--source", "x", "--mavlink", "none", "--sysid", "0"]) == 2
-    assert "--sysid must lie in 1..255" in capsys.readouterr().err
+    assert "sysid must lie in 1..255" in capsys.readouterr().err
 
 
 # ---- the daemon among other senders, over loopback --------------------------------------------
@@ -154,30 +157,58 @@ def assert_keyed_to_ours(core: FakeCore, twin: dict) -> None:
     assert twin["daemon"]["sortie"] == 1
 
 
+@dataclass
+class AmongSenders:
+    """A daemon with a fake core listening on loopback, and the links of our autopilot (system 1)
+    and of a second drone (system 2) to send to it; `senders` stops every `keep_sending`."""
+
+    daemon: Daemon
+    core: FakeCore
+    ours: Any
+    theirs: Any
+    senders: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+@pytest.fixture
+def among_senders(tmp_path: Path, udp_port: int):
+    """`make(sysid=, status_s=, on_status=)` builds an `AmongSenders`; its links close at teardown."""
+    made: list[AmongSenders] = []
+
+    def make(*, sysid: int | None = None, status_s: float = 1.0,
+             on_status: Callable[[str], None] | None = None) -> AmongSenders:
+        config = DaemonConfig(OutputConfig(tmp_path / "twin.json", snapshot_s=60.0, status_s=status_s),
+                              mavlink=MavlinkConfig(url=f"udpin://127.0.0.1:{udp_port}", sysid=sysid))
+        core = FakeCore()
+        daemon = Daemon(config, LiveSource({"product": 1}, period_s=0.02), core, write_twin=write_json,
+                        on_status=on_status)
+        made.append(AmongSenders(daemon, core, link(udp_port, 1), link(udp_port, 2)))
+        return made[-1]
+
+    yield make
+    for scene in made:
+        scene.ours.close()
+        scene.theirs.close()
+
+
 @pytest.mark.timeout(60)
-async def test_a_second_drone_moves_neither_the_pose_nor_the_mission_keying(tmp_path: Path, udp_port: int,
-                                                                          caplog) -> None:
+async def test_a_second_drone_moves_neither_the_pose_nor_the_mission_keying(among_senders, caplog) -> None:
     caplog.set_level(logging.INFO, logger="scanner.mavlink_io")
-    core, lines = FakeCore(), []
-    daemon = Daemon(DaemonConfig(out=tmp_path / "twin.json", snapshot_s=60.0, status_s=0.1),
-                    LiveSource({"product": 1}, period_s=0.02), core, write_twin=write_json,
-                    mavlink_url=f"udpin://127.0.0.1:{udp_port}", on_status=lines.append)
-    ours, theirs = link(udp_port, 1), link(udp_port, 2)
-    senders = asyncio.Event()
+    lines: list[str] = []
+    scene = among_senders(status_s=0.1, on_status=lines.append)
+    daemon, core = scene.daemon, scene.core
     async with asyncio.timeout(45):
         async with asyncio.TaskGroup() as tg:
             task = tg.create_task(daemon.run(install_signals=False))
             await asyncio.sleep(0.3)
-            tg.create_task(keep_sending(senders, lambda k: send_vehicle(ours, **OURS)))
+            tg.create_task(keep_sending(scene.senders, lambda k: send_vehicle(scene.ours, **OURS)))
             await until(lambda: daemon.tracker.state.has_position)
             # another PX4 on the network: elsewhere, on another mission item, arming and disarming
-            tg.create_task(keep_sending(senders, lambda k: send_vehicle(theirs, **THEIRS, armed=k % 2 == 0)))
+            tg.create_task(keep_sending(scene.senders,
+                                        lambda k: send_vehicle(scene.theirs, **THEIRS, armed=k % 2 == 0)))
             await until(lambda: daemon.mavlink.status.ignored > 100 and len(core.poses) > 40)
-            senders.set()
+            scene.senders.set()
             daemon.request_stop()
     twin = task.result()
-    ours.close()
-    theirs.close()
     assert daemon.mavlink.status.locked == (1, 1) and daemon.mavlink.status.ignored > 100
     assert_keyed_to_ours(core, twin)
     assert daemon.tracker.state.mission_seq == 3 and daemon.tracker.state.lat_deg == pytest.approx(47.0)
@@ -187,26 +218,20 @@ async def test_a_second_drone_moves_neither_the_pose_nor_the_mission_keying(tmp_
 
 
 @pytest.mark.timeout(60)
-async def test_sysid_picks_our_autopilot_even_when_another_is_heard_first(tmp_path: Path, udp_port: int) -> None:
-    core = FakeCore()
-    daemon = Daemon(DaemonConfig(out=tmp_path / "twin.json", snapshot_s=60.0, mavlink_sysid=1),
-                    LiveSource({"product": 1}, period_s=0.02), core, write_twin=write_json,
-                    mavlink_url=f"udpin://127.0.0.1:{udp_port}")
-    ours, theirs = link(udp_port, 1), link(udp_port, 2)
-    senders = asyncio.Event()
+async def test_sysid_picks_our_autopilot_even_when_another_is_heard_first(among_senders) -> None:
+    scene = among_senders(sysid=1)
+    daemon, core = scene.daemon, scene.core
     async with asyncio.timeout(45):
         async with asyncio.TaskGroup() as tg:
             task = tg.create_task(daemon.run(install_signals=False))
             await asyncio.sleep(0.3)
-            tg.create_task(keep_sending(senders, lambda k: send_vehicle(theirs, **THEIRS)))
+            tg.create_task(keep_sending(scene.senders, lambda k: send_vehicle(scene.theirs, **THEIRS)))
             await until(lambda: daemon.mavlink.status.ignored > 30)
             assert daemon.mavlink.status.locked is None and not daemon.tracker.state.has_position
-            tg.create_task(keep_sending(senders, lambda k: send_vehicle(ours, **OURS)))
+            tg.create_task(keep_sending(scene.senders, lambda k: send_vehicle(scene.ours, **OURS)))
             await until(lambda: len(core.poses) > 40)
-            senders.set()
+            scene.senders.set()
             daemon.request_stop()
-    ours.close()
-    theirs.close()
     assert daemon.mavlink.status.locked == (1, 1)
     assert_keyed_to_ours(core, task.result())
 
@@ -382,6 +407,26 @@ async def test_wrongly_typed_fields_and_decoder_errors_are_dropped() -> None:
     assert tracker.state.armed and tracker.state.lat_deg is None
 
 
+async def test_a_link_that_cannot_be_opened_is_retried_after_0_5_s_doubling_to_10_s(monkeypatch) -> None:
+    pauses: list[float] = []
+
+    async def pause(stop: asyncio.Event, delay_s: float) -> bool:
+        pauses.append(delay_s)
+        if len(pauses) == 7:
+            stop.set()
+        return stop.is_set()
+
+    def refuse(url: str) -> Any:
+        raise ConnectionRefusedError("refused")
+
+    monkeypatch.setattr(mavlink_io, "sleep_unless_stopped", pause)
+    reader = MavlinkReader("tcp://127.0.0.1:9", MissionTracker(), opener=refuse)
+    async with asyncio.timeout(10):
+        await reader.run(asyncio.Event())
+    assert pauses == [0.5, 1, 2, 4, 8, 10, 10]
+    assert not reader.status.up
+
+
 # ---- every wait is bounded -------------------------------------------------------------------
 
 @pytest.mark.timeout(30)
@@ -452,3 +497,30 @@ async def test_a_tcp_peer_that_closes_is_reconnected_without_blocking(tcp_port: 
     assert reader.status.outages >= 1 and tracker.state.lat_deg == pytest.approx(47.5)
     assert ticks > 20
     assert "EOF on TCP socket" not in capsys.readouterr().out
+
+
+@pytest.mark.timeout(30)
+async def test_a_link_that_worked_is_retried_from_the_first_delay_when_it_drops(monkeypatch) -> None:
+    heartbeat = {"mavpackettype": "HEARTBEAT", "type": 2, "autopilot": 12, "base_mode": 0x81,
+                 "custom_mode": PX4_AUTO_MISSION}
+    openings: list[int] = []
+    pauses: list[float] = []
+
+    def opener(url: str) -> Any:
+        openings.append(1)
+        if len(openings) == 4:  # the fourth opening carries the autopilot, then the link drops
+            return FakeConnection([FakeMessage(heartbeat), ConnectionResetError("peer gone")])
+        raise ConnectionRefusedError("refused")
+
+    async def pause(stop: asyncio.Event, delay_s: float) -> bool:
+        pauses.append(delay_s)
+        if len(pauses) == 6:
+            stop.set()
+        return stop.is_set()
+
+    monkeypatch.setattr(mavlink_io, "sleep_unless_stopped", pause)
+    reader = MavlinkReader("tcp://127.0.0.1:9", MissionTracker(), opener=opener)
+    async with asyncio.timeout(20):
+        await reader.run(asyncio.Event())
+    assert reader.status.messages == 1
+    assert pauses == [0.5, 1, 2, 0.5, 1, 2]

@@ -8,8 +8,7 @@ from scanner.decode import DecodeConfig
 from scanner.errors import BadParameter
 from scanner.model import Direction, Pose
 from scanner.pipeline import Pipeline, PipelineConfig, neighbour_pairs
-
-from .synth import grid_scene
+from tests.scanner.synth import grid_scene
 
 PIPE = Pipeline(PipelineConfig(tag_size_m=0.2, decode=DecodeConfig(thorough=True)))
 

@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from scanner.daemon import Daemon, DaemonConfig
+from scanner.daemon import Daemon
 from scanner.daemon import write_twin as daemon_write_twin
+from scanner.daemon_config import DaemonConfig, OutputConfig
 from scanner.errors import ScannerError
 from scanner.upload import Uploader
 from tests.scanner.test_daemon import FakeCore, write_json
@@ -82,7 +83,7 @@ class Accepting:
 
 def daemon(out: Path, writer, *, lines: list[str] | None = None, uploader: Uploader | None = None,
            frames: int = FRAMES) -> Daemon:
-    config = DaemonConfig(out=out, snapshot_s=0.05, status_s=0.01)
+    config = DaemonConfig(OutputConfig(out, snapshot_s=0.05, status_s=0.01))
     return Daemon(config, SlowSource(frames), FakeCore(), write_twin=writer, uploader=uploader,
                   on_status=lines.append if lines is not None else None)
 
@@ -90,7 +91,7 @@ def daemon(out: Path, writer, *, lines: list[str] | None = None, uploader: Uploa
 # ---- the one atomic writer ---------------------------------------------------------------------
 
 def test_the_atomic_writer_fsyncs_the_file_then_its_folder(tmp_path: Path, monkeypatch) -> None:
-    """Through the daemon's twin writer and the outbox alike (both use planner.atomic_io)."""
+    """Through the daemon's twin writer and the outbox alike (both use yardcore.atomic_io)."""
     out = tmp_path / "run" / "twin.json"
     synced: list[tuple[str, int, bytes | None]] = []
     real_fsync = os.fsync
@@ -156,7 +157,7 @@ async def test_a_folder_that_cannot_hold_the_twin_heals_at_the_next_tick(tmp_pat
             blocker.unlink()
             blocker.mkdir()
 
-    d = Daemon(DaemonConfig(out=out, snapshot_s=0.05, status_s=0.01), SlowSource(), FakeCore(),
+    d = Daemon(DaemonConfig(OutputConfig(out, snapshot_s=0.05, status_s=0.01)), SlowSource(), FakeCore(),
                write_twin=daemon_write_twin, on_status=show)
     with caplog.at_level(logging.WARNING, logger="scanner.daemon"):
         async with asyncio.timeout(30):
@@ -164,6 +165,26 @@ async def test_a_folder_that_cannot_hold_the_twin_heals_at_the_next_tick(tmp_pat
     assert d.state.snapshots_failed >= 1 and d.state.counters.frames_processed == FRAMES
     assert json.loads(out.read_text()) == twin
     assert sum("cannot write the twin" in r.getMessage() for r in caplog.records) == 1
+
+
+async def test_the_exit_snapshot_waits_for_a_periodic_one_still_being_written(tmp_path: Path) -> None:
+    """The first periodic write takes longer than the rest of the run: the exit snapshot must
+    land after it, so the twin on disk is the final one, not the older one written last."""
+    out = tmp_path / "twin.json"
+    calls: list[int] = []
+
+    def slow_first_write(path: Path, twin: dict[str, Any]) -> None:
+        calls.append(twin["daemon"]["frame_index"])
+        if len(calls) == 1:
+            time.sleep(0.5)  # the 10 frames (0.2 s) end meanwhile and the exit snapshot starts
+        write_json(path, twin)
+
+    d = Daemon(DaemonConfig(OutputConfig(out, snapshot_s=0.05)), SlowSource(10), FakeCore(),
+               write_twin=slow_first_write)
+    async with asyncio.timeout(30):
+        twin = await d.run(install_signals=False)
+    assert len(calls) == 2 and calls[0] < calls[1] == 10
+    assert json.loads(out.read_text()) == twin
 
 
 async def test_a_final_twin_that_cannot_be_written_ends_the_run_with_one_line(tmp_path: Path) -> None:

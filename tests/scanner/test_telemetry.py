@@ -11,6 +11,7 @@ import pytest
 
 from scanner.mavlink_io import MavlinkReader, MavlinkUrlError, pymavlink_address
 from scanner.telemetry import MissionState, MissionTracker, apply_message, decode_px4_mode
+from yardcore.geodesy import offset_to_latlon
 
 PX4_AUTO_MISSION = (4 << 16) | (4 << 24)
 PX4_AUTO_RTL = (4 << 16) | (5 << 24)
@@ -201,5 +202,15 @@ def test_latency_is_learnt_from_lanes_flown_in_opposite_directions() -> None:
 def test_velocity_is_measured_on_the_receiver_clock() -> None:
     s = MissionState()
     for t in (0.0, 0.1, 0.2):
-        s = apply_message(s, position(47.0, 8.0 + 10.0 * t / (111_195.0 * math.cos(math.radians(47.0))), 20.0), t)
+        s = apply_message(s, position(*offset_to_latlon(47.0, 8.0, 10.0 * t, 0.0), 20.0), t)
     assert s.v_east_m_s == pytest.approx(10.0, rel=0.02) and abs(s.v_north_m_s) < 0.1
+
+
+@pytest.mark.parametrize("lat0", [0.0, 47.0, 69.0])
+def test_velocity_is_measured_on_the_wgs84_ellipsoid(lat0: float) -> None:
+    """8 m/s east and 6 m/s north for 10 s, in the ellipsoid's metres: a sphere's are off by
+    0.2-0.6 % at these latitudes (0.02-0.03 m/s), the 1e-7° position steps by 0.001 m/s."""
+    s = MissionState()
+    for t in (0.0, 10.0):
+        s = apply_message(s, position(*offset_to_latlon(lat0, 8.0, 8.0 * t, 6.0 * t), 20.0), t)
+    assert (s.v_east_m_s, s.v_north_m_s) == (pytest.approx(8.0, abs=0.005), pytest.approx(6.0, abs=0.005))

@@ -8,8 +8,7 @@ import pytest
 from scanner.decode import DecodeConfig, candidate_boxes, downscaled
 from scanner.pipeline import Pipeline, PipelineConfig
 from scanner.tracking import Track, frame_motion_px, predicted_boxes
-
-from .synth import TagSpec, draw_tag
+from tests.scanner.synth import TagSpec, draw_tag
 
 
 def test_motion_is_the_median_of_the_tags_seen_twice() -> None:

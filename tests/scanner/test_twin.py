@@ -8,16 +8,15 @@ import os
 
 import pytest
 
-from planner.camera import CameraModel
 from scanner.errors import BadTwin
-from scanner.georef import latlon_to_offset
 from scanner.graph import TrustGraph
 from scanner.model import Pose
 from scanner.pipeline import Pipeline, PipelineConfig
 from scanner.twin import MAX_REJECTED, build_twin, merge_twins, twin_parameters
 from scanner.twin_io import read_twin, validate_twin, write_twin
-
-from .synth import sweep, yard
+from tests.scanner.synth import sweep, yard
+from yardcore.camera import CameraModel
+from yardcore.geodesy import latlon_to_offset
 
 M_PER_PX = 0.2 / 105.0  # tags are 21 modules × 5 px = 105 px for 0.2 m
 CONFIG = PipelineConfig(tag_size_m=0.2, camera=CameraModel())

@@ -15,8 +15,8 @@ import pytest
 from scanner.upload import (
     DEFAULT_MAX_TWINS,
     TransportError,
-    UploadError,
     Uploader,
+    UploadError,
     read_token,
     redact_url,
 )
@@ -134,6 +134,29 @@ async def test_injected_transport_sees_headers_and_exceptions_keep_the_file(tmp_
     assert len(up.outbox.pending()) == 1
     assert await up.drain_once()
     assert "Authorization" not in calls[0] and calls[0]["Content-Type"] == "application/json"
+
+
+async def test_a_failing_server_is_retried_after_1_s_doubling_to_60_s(tmp_path: Path) -> None:
+    """The pauses between drains that failed, then the flush's, which starts at 0.5 s."""
+    class Down:
+        def post(self, url, body, headers, timeout_s):
+            raise TransportError("connection refused")
+
+    up = Uploader("https://warehouse.invalid/twins", tmp_path / "ob", transport=Down())
+    up.submit({"x": 1}, "exit")
+    stop, pauses = asyncio.Event(), []
+
+    async def nap(stop_: asyncio.Event, delay_s: float | None) -> None:
+        pauses.append(delay_s)
+        if len(pauses) == 8:
+            stop_.set()
+
+    up._nap = nap  # type: ignore[method-assign]
+    await up.run(stop, flush_timeout_s=0.0)
+    assert pauses == [1, 2, 4, 8, 16, 32, 60, 60]
+    assert up.backoff.initial_s == 1.0 and up.backoff.max_s == 60.0
+    with pytest.raises(UploadError, match="backoff"):
+        Uploader("https://warehouse.invalid/twins", tmp_path / "ob2", backoff_initial_s=5.0, backoff_max_s=1.0)
 
 
 def test_token_sources(tmp_path: Path) -> None:

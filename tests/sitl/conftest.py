@@ -13,16 +13,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.vehicle import SimVehicle, VehicleConfig
 from sitl.vehicle.autopilot import Autopilot, CoreConfig
-from sitl.vehicle.physics import to_global
 from sitl.vehicle.px4 import MissionItem
 from tests.conftest import free_udp_port
+from yardcore.geodesy import offset_to_latlon
 
 HOME = (47.397742, 8.545594, 488.0)
 NAN = float("nan")
 
 
 def local_to_deg_e7(east_m: float, north_m: float) -> tuple[int, int]:
-    lat, lon = to_global(HOME[0], HOME[1], east_m, north_m)
+    lat, lon = offset_to_latlon(HOME[0], HOME[1], east_m, north_m)
     return int(round(lat * 1e7)), int(round(lon * 1e7))
 
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from scanner.georef import latlon_to_offset
 from scanner.twin_io import validate_twin
 from sitl.errors import ScenarioError
 from sitl.forklift import next_day
 from tests.warehouse.twins import Flight, grid_positions, make_twin
+from yardcore.geodesy import latlon_to_offset
 
 
 def test_next_day_moves_removes_and_shifts_time() -> None:

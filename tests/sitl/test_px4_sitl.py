@@ -13,7 +13,12 @@ from sitl.cli import main
 from sitl.errors import SimulationError
 from sitl.netns import LoopbackNamespace
 from sitl.px4_sitl import (
-    SHARED_PX4, Px4Config, battery_params, find_px4_binary, home_param, params_script,
+    SHARED_PX4,
+    Px4Config,
+    battery_params,
+    find_px4_binary,
+    home_param,
+    params_script,
 )
 
 

@@ -10,11 +10,10 @@ import pytest
 import zxingcpp
 from shapely.geometry import box
 
-from planner.camera import CameraModel, readable_altitude_m
 from sitl.errors import ScenarioError
-from sitl.render import (Pose, Renderer, ground_footprint_m, pixel_to_plane, project_points,
-                         rotation_world_to_camera)
+from sitl.render import Pose, Renderer, ground_footprint_m, pixel_to_plane, project_points, rotation_world_to_camera
 from sitl.scenario import place_products
+from yardcore.camera import CameraModel, readable_altitude_m
 
 CAM_1080 = CameraModel(image_w_px=1920, image_h_px=1080)
 CAM_4K = CameraModel()

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
-from planner.camera import CameraModel
 from sitl.conditions import PRESETS, condition
 from sitl.errors import ScenarioError
 from sitl.render import Pose, Renderer, project_points, sun_vector
 from sitl.scenario import place_products
+from yardcore.camera import CameraModel
 
 CAM = CameraModel(image_w_px=960, image_h_px=540)
 

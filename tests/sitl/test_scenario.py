@@ -17,7 +17,7 @@ from shapely.geometry import Polygon, box
 
 from sitl.cli import main
 from sitl.errors import ScenarioError
-from sitl.scenario import (PRESETS, LayoutSpec, place_products, preset_counts, tag_corners_m)
+from sitl.scenario import PRESETS, LayoutSpec, place_products, preset_counts, tag_corners_m
 from sitl.scenario_io import load_schema, read_scenario, scenario_from_dict, scenario_to_dict, write_scenario
 from sitl.texture import label_side_m
 

@@ -139,8 +139,8 @@ def _paced_stream(durations_s: list[float], workers: int, fps: float, run_s: flo
     import contextlib
     import threading
 
-    from planner.camera import CameraModel
     from sitl.stream import CameraStream, StreamConfig
+    from yardcore.camera import CameraModel
 
     scenario = place_products(box(0, 0, 30, 20), 2, 3).with_origin(51.43, 6.76)
     cam = CameraStream(scenario, StreamConfig(scenario_path="unused", fps=fps, render_workers=workers,

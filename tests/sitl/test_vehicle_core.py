@@ -8,16 +8,30 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from planner.energy import EnergyModel, horizontal_energy_wh, power_w, vertical_energy_wh
 from sitl.vehicle import battery as bat
 from sitl.vehicle.autopilot import ACCEPTED, TEMPORARILY_REJECTED, Autopilot, ItemReached, LandedState
-from sitl.vehicle.physics import Kinematics, Limits, Setpoint, Wind, step, to_global, to_local
+from sitl.vehicle.physics import Kinematics, Limits, Setpoint, Wind, step
 from sitl.vehicle.px4 import (
-    PARAMS, MissionItem, Px4Mode, decode_param_value, encode_param_value, feasibility_error, validate_item,
+    PARAMS,
+    MissionItem,
+    Px4Mode,
+    decode_param_value,
+    encode_param_value,
+    feasibility_error,
+    validate_item,
 )
 from tests.sitl.conftest import (
-    HOME, command_item, core_config, ready_core, rtl_item, run_core, square_mission, waypoint,
+    HOME,
+    command_item,
+    core_config,
+    ready_core,
+    rtl_item,
+    run_core,
+    square_mission,
+    waypoint,
 )
+from yardcore.energy import EnergyModel, horizontal_energy_wh, power_w, vertical_energy_wh
+from yardcore.geodesy import latlon_to_offset, offset_to_latlon
 
 DT = 0.02
 
@@ -26,13 +40,13 @@ DT = 0.02
 
 def test_local_frame_round_trips_to_the_centimetre() -> None:
     for east, north in [(0.0, 0.0), (1500.0, -800.0), (-2000.0, 2000.0)]:
-        lat, lon = to_global(HOME[0], HOME[1], east, north)
-        e2, n2 = to_local(HOME[0], HOME[1], lat, lon)
+        lat, lon = offset_to_latlon(HOME[0], HOME[1], east, north)
+        e2, n2 = latlon_to_offset(HOME[0], HOME[1], lat, lon)
         assert abs(e2 - east) < 0.01 and abs(n2 - north) < 0.01
 
 
 def test_a_degree_of_latitude_is_about_111_km() -> None:
-    lat, _ = to_global(HOME[0], HOME[1], 0.0, 1000.0)
+    lat, _ = offset_to_latlon(HOME[0], HOME[1], 0.0, 1000.0)
     assert (lat - HOME[0]) * 111_200 == pytest.approx(1000.0, rel=0.005)
 
 

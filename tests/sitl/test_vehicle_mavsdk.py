@@ -9,19 +9,19 @@ import time
 from typing import Any
 
 import pytest
-from mavsdk.autopilot import Autopilot
-from mavsdk.vehicle import Vehicle
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.autopilot import Autopilot
 from mavsdk.plugins.action import ActionError
 from mavsdk.plugins.mission import MissionItem as SdkMissionItem
 from mavsdk.plugins.mission import MissionPlan
 from mavsdk.plugins.mission_raw import MissionItem as RawItem
 from mavsdk.plugins.mission_raw import MissionRawError
 from mavsdk.plugins.telemetry import FlightMode, LandedState
+from mavsdk.vehicle import Vehicle
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.vehicle import Px4Mode
@@ -322,10 +322,10 @@ async def test_planner_sortie_plan_imports_uploads_and_flies(start_vehicle: Any,
     from planner.geojson_io import parse_yard
     from planner.outputs import write_outputs
     from planner.pipeline import plan_yard
-    from sitl.vehicle.physics import to_global
+    from yardcore.geodesy import offset_to_latlon
 
     def lonlat(east: float, north: float) -> list[float]:
-        lat, lon = to_global(HOME[0], HOME[1], east, north)
+        lat, lon = offset_to_latlon(HOME[0], HOME[1], east, north)
         return [lon, lat]
 
     ring = [lonlat(0, 0), lonlat(40, 0), lonlat(40, 30), lonlat(0, 30), lonlat(0, 0)]
@@ -359,14 +359,14 @@ async def test_planner_sortie_plan_imports_uploads_and_flies(start_vehicle: Any,
 
 
 def to_local_distance(point: Any, east_m: float, north_m: float) -> float:
-    from sitl.vehicle.physics import to_local
-    east, north = to_local(HOME[0], HOME[1], point.lat_deg, point.lon_deg)
+    from yardcore.geodesy import latlon_to_offset
+    east, north = latlon_to_offset(HOME[0], HOME[1], point.lat_deg, point.lon_deg)
     return math.hypot(east - east_m, north - north_m)
 
 
 def to_local_east(lat: float, lon: float) -> float:
-    from sitl.vehicle.physics import to_local
-    return to_local(HOME[0], HOME[1], lat, lon)[0]
+    from yardcore.geodesy import latlon_to_offset
+    return latlon_to_offset(HOME[0], HOME[1], lat, lon)[0]
 
 
 async def test_link_suspension_drops_traffic_and_the_mission_goes_on(start_vehicle: Any, listen: Any) -> None:

@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 from shapely.geometry import box, mapping
 
-from planner.camera import CameraModel
-from planner.frame import LocalFrame
+from planner.frame import geometry_to_wgs84
 from sitl.cli import main
 from sitl.conditions import condition
 from sitl.errors import ScenarioError
 from sitl.poses import Track, pose_from_wgs84, sample_poses
 from sitl.render import Renderer
 from sitl.scenario_io import read_scenario
+from yardcore.camera import CameraModel
+from yardcore.geodesy import LocalFrame
 
 FPS = 10.0
 
@@ -46,7 +47,7 @@ def flight(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("flight")
     frame = LocalFrame(51.43, 6.76)
     yard = {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {"role": "yard"},
-            "geometry": mapping(frame.geometry_to_wgs84(box(-15, -10, 15, 10)))}]}
+            "geometry": mapping(geometry_to_wgs84(frame, box(-15, -10, 15, 10)))}]}
     (d / "yard.geojson").write_text(json.dumps(yard))
     write_plan(d / "plan", plan_yard(load_yard(d / "yard.geojson")))
     assert main(["scenario", str(d / "yard.geojson"), "--products", "6", "--seed", "2", "--environment", "indoor",

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from planner.frame import LocalFrame
 from tests.warehouse.pg import reason_postgres_missing, running_postgres
 from tests.warehouse.twins import yard_geojson
+from yardcore.geodesy import LocalFrame
 
 _COUNTER = itertools.count()
 

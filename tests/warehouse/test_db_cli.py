@@ -101,6 +101,9 @@ def test_commands_from_a_fresh_folder(tmp_path: Path) -> None:
     assert user.returncode == 0
     short = cli("user", "add", "bob", "--password-stdin", stdin="short\n", cwd=tmp_path)
     assert short.returncode == 2 and "8 characters" in short.stderr
+    no_terminal = cli("user", "add", "carol", stdin="", cwd=tmp_path)  # a script that forgot --password-stdin
+    assert no_terminal.returncode == 2 and no_terminal.stderr.strip().splitlines() == [
+        "yard-warehouse: no terminal to ask the password at: pipe it in with --password-stdin"]
     engine = sa.create_engine(f"sqlite:///{tmp_path}/var/warehouse.db")
     with engine.connect() as conn:
         dump = "\n".join(" ".join(map(str, row)) for t in ("tokens", "users")

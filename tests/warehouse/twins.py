@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from planner.frame import LocalFrame
+from yardcore.geodesy import LocalFrame
 
 LAT0, LON0 = 51.4300, 6.7600
 YARD_W_M, YARD_H_M = 120.0, 80.0

@@ -74,7 +74,7 @@ def create_app(settings: Settings, db: Database | None = None) -> FastAPI:
 
     @app.exception_handler(WarehouseError)
     async def warehouse_error(request: Request, exc: WarehouseError) -> JSONResponse:
-        from warehouse.web.pages import wants_html, error_page
+        from warehouse.web.pages import error_page, wants_html
 
         if wants_html(request):
             return error_page(request, exc.http_status, exc.message)
@@ -94,7 +94,7 @@ def create_app(settings: Settings, db: Database | None = None) -> FastAPI:
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        from warehouse.web.pages import wants_html, error_page
+        from warehouse.web.pages import error_page, wants_html
 
         if wants_html(request):
             return error_page(request, exc.status_code, str(exc.detail))

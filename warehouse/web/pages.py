@@ -53,7 +53,6 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 
-from planner.frame import LocalFrame
 from warehouse import read, tables
 from warehouse.api.deps import DB, SESSION_COOKIE, now_s
 from warehouse.auth import (
@@ -75,6 +74,7 @@ from warehouse.errors import (
 )
 from warehouse.rules import ACTIONS
 from warehouse.verify import MAX_NOTE_CHARS, apply_verification
+from yardcore.geodesy import LocalFrame
 
 HERE = Path(__file__).resolve().parent
 STATIC = HERE / "static"

@@ -1,4 +1,5 @@
-"""The executor's pure core: de-duplication, item mapping, comparison, MIS_DIST_1WP, energy."""
+"""The return policy: PX4's take-off, RTL and landing energy, the plan's count of the progress
+made, the RTL decision, the landing reserve, and what a cut-short sortie leaves."""
 
 from __future__ import annotations
 
@@ -7,97 +8,37 @@ import math
 
 import pytest
 
-from planner.energy import (
-    EnergyModel, horizontal_energy_wh, hover_energy_wh, power_w, vertical_energy_wh,
+from planner.return_policy import (
+    PERCENT_ONLY_MARGIN,
+    Px4Profile,
+    coverage_done,
+    finish_energy_wh,
+    flown_energy_wh,
+    landing_energy_wh,
+    landing_reserve,
+    last_full_swath,
+    new_sweep_m,
+    planned_path_m,
+    remainder_route,
+    remaining_sortie_m,
+    return_due,
+    return_energy_wh,
+    scaled_model,
+    sortie_overhead_wh,
+    split_capacity_wh,
+    swath_runs,
+    takeoff_energy_wh,
 )
-from planner.errors import VehicleError
-from planner.fly import (
-    MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, TrackEnergy, coverage_done, fit_first_waypoint,
-    flown_energy_wh, fresh_reached, last_full_swath, map_items_to_waypoints, mission_fingerprint, mission_mismatch,
-    Px4Profile, landing_energy_wh, new_sweep_m, sortie_overhead_wh, takeoff_energy_wh, remainder_route, return_due, return_energy_wh,
-    scaled_model, track_energy,
-)
-from planner.mission import sortie_mission_items, waypoint_for_seq
+from planner.route import flyable_area
 from planner.sorties import FlightProfile, route_of, split_route
 from tests.planner.fly_fixtures import small_plan
-
-
-def _items(plan, k=0):
-    s = plan.sorties[k]
-    return sortie_mission_items(s, plan.yard.frame, plan.yard.dock_xy, plan.speed_m_s,
-                                plan.altitude_m)
-
-
-@pytest.mark.parametrize("last, seqs, expected", [
-    (-1, [], []),
-    (-1, [0, 0, 0, 1, 1, 2], [0, 1, 2]),
-    (3, [3, 3, 3], []),  # PX4's once-a-second repeat of the last item
-    (3, [2, 5, 4, 5, 6], [5, 6]),  # a gap (link loss) jumps; stale seqs are dropped
-])
-def test_fresh_reached_drops_repeats_and_stale(last, seqs, expected):
-    assert fresh_reached(last, seqs) == expected
-
-
-def test_items_map_to_sortie_waypoints_in_order():
-    plan = small_plan()
-    items = _items(plan)
-    mapping = map_items_to_waypoints(items, plan.sorties[0], plan.yard.frame)
-    n = len(plan.sorties[0].waypoints)
-    assert mapping == [waypoint_for_seq(s, n) for s in range(len(items))]
-
-
-def test_mission_mismatch():
-    plan = small_plan()
-    items = _items(plan)
-    assert mission_mismatch(items, list(items)) is None
-    # PX4 may hand back the _INT variant of a frame, and float32-rounded floats.
-    echoed = [dataclasses.replace(i, frame=6 if i.frame == 3 else i.frame,
-                                  z=float(f"{i.z:.6g}")) for i in items]
-    assert mission_mismatch(items, echoed) is None
-    moved = list(items)
-    moved[4] = dataclasses.replace(moved[4], x=moved[4].x + 10)
-    assert "item 4" in mission_mismatch(items, moved)
-    assert "items sent" in mission_mismatch(items, items[:-1])
-    assert mission_fingerprint(items) == mission_fingerprint(echoed)
-    assert mission_fingerprint(items) != mission_fingerprint(moved)
-
-
-def _distance_m(frame, a, b):
-    ax, ay = frame.to_local(a.y / 1e7, a.x / 1e7)
-    bx, by = frame.to_local(b.y / 1e7, b.x / 1e7)
-    return math.hypot(float(ax) - float(bx), float(ay) - float(by))
-
-
-def test_fit_first_waypoint_inserts_transits_within_mis_dist_1wp():
-    plan = small_plan()
-    frame = plan.yard.frame
-    items = _items(plan)
-    dock = plan.yard.dock_xy
-    vehicle_xy = (dock[0] - 100.0, dock[1] - 30.0)
-    fitted, inserted = fit_first_waypoint(items, vehicle_xy, frame, 40.0)
-    assert inserted == math.ceil(math.hypot(100, 30) / 32.0) - 1
-    assert [i.seq for i in fitted] == list(range(len(items) + inserted))
-    takeoff = fitted[0]
-    assert takeoff.command == MAV_CMD_NAV_TAKEOFF
-    tx, ty = frame.to_local(takeoff.y / 1e7, takeoff.x / 1e7)
-    assert math.hypot(float(tx) - vehicle_xy[0], float(ty) - vehicle_xy[1]) < 0.05
-    wps = [i for i in fitted if i.command == MAV_CMD_NAV_WAYPOINT]
-    assert _distance_m(frame, takeoff, wps[0]) <= 40.0
-    for a, b in zip(wps[: inserted + 1], wps[1: inserted + 1]):
-        assert _distance_m(frame, a, b) <= 40.0
-    # The inserted items map to no plan waypoint; the plan's own still map in order.
-    mapping = map_items_to_waypoints(fitted, plan.sorties[0], frame)
-    assert mapping[2: 2 + inserted] == [None] * inserted
-    assert [j for j in mapping if j is not None] == list(range(len(plan.sorties[0].waypoints)))
-
-
-def test_fit_first_waypoint_leaves_near_missions_alone_and_refuses_far_vehicles():
-    plan = small_plan()
-    items = _items(plan)
-    assert fit_first_waypoint(items, plan.yard.dock_xy, plan.yard.frame, 900.0) == (items, 0)
-    assert fit_first_waypoint(items, (5000.0, 0.0), plan.yard.frame, None) == (items, 0)
-    with pytest.raises(VehicleError, match="MIS_DIST_1WP"):
-        fit_first_waypoint(items, (5000.0, 0.0), plan.yard.frame, 900.0)
+from yardcore.energy import (
+    EnergyModel,
+    horizontal_energy_wh,
+    hover_energy_wh,
+    power_w,
+    vertical_energy_wh,
+)
 
 
 def test_remainder_mid_swath_backs_off_by_the_overlap():
@@ -116,7 +57,7 @@ def test_remainder_mid_swath_backs_off_by_the_overlap():
     assert rest.waypoints[1].route_index == b.route_index
     assert rest.waypoints[-1] == route.waypoints[-1]
     # The remainder splits into sorties with the planner's own rules, heavier model included.
-    sorties = split_route(rest, plan.yard.dock_xy, plan.flyable_area,
+    sorties = split_route(rest, plan.yard.dock_xy, flyable_area(plan.yard.free_area, plan.margin_m),
                           scaled_model(plan.energy, 1.5), plan.battery.capacity_wh,
                           plan.battery.reserve, plan.speed_m_s, plan.altitude_m, plan.overlap_m)
     assert sorties and all(s.energy_wh <= plan.battery.usable_wh + 1e-9 for s in sorties)
@@ -147,17 +88,6 @@ def test_last_full_swath():
     s = plan.sorties[1]
     assert last_full_swath(s, 1) is None
     assert last_full_swath(s, 2) == s.waypoints[2].swath
-
-
-def test_track_energy_matches_the_model_in_level_flight():
-    model = EnergyModel()
-    acc = TrackEnergy()
-    for k in range(101):  # 100 s at 5 m/s
-        acc = track_energy(acc, model, float(k), (5.0 * k, 0.0), 10.0, True)
-    assert acc.length_m == pytest.approx(500.0)
-    assert acc.modelled_wh == pytest.approx(horizontal_energy_wh(model, 500.0, 5.0))
-    grounded = track_energy(acc, model, 200.0, (0.0, 0.0), 0.0, False)
-    assert grounded.modelled_wh == acc.modelled_wh
 
 
 def test_new_sweep_counts_whole_legs_and_the_part_of_a_cut_leg_beyond_the_overlap():
@@ -260,3 +190,53 @@ def test_flown_energy_grows_along_the_sortie_and_ends_at_its_planned_energy():
     # PX4's take-off (4 s spooling up, 1.5 m/s) costs more than the planner's 3 m/s climb.
     assert takeoff_energy_wh(plan.energy, plan.altitude_m, px4) > \
         vertical_energy_wh(plan.energy, plan.altitude_m) + hover_energy_wh(plan.energy, 4.0)
+
+
+def test_flown_and_finish_energy_add_up_to_the_planned_sortie_with_px4s_ends():
+    # Split half-way along every leg: the way flown and the way left, corners and all, are the
+    # planner's sortie with PX4's take-off and landing for its climb and descent.
+    plan = small_plan()
+    profile = FlightProfile(plan.energy, plan.speed_m_s, plan.altitude_m, plan.corner_s)
+    px4 = Px4Profile()
+    for sortie in plan.sorties:
+        whole = sortie.energy_wh + sortie_overhead_wh(plan.energy, plan.altitude_m, px4)
+        wps = sortie.waypoints
+        for k in range(len(wps) - 1):
+            mid = ((wps[k].x_m + wps[k + 1].x_m) / 2, (wps[k].y_m + wps[k + 1].y_m) / 2)
+            assert flown_energy_wh(sortie, k, mid, profile, px4) + \
+                finish_energy_wh(sortie, k, mid, profile, px4) == pytest.approx(whole)
+    # At the end of the path only PX4's landing is left.
+    last = plan.sorties[0].waypoints[-1]
+    assert finish_energy_wh(plan.sorties[0], len(plan.sorties[0].waypoints) - 1, last.xy, profile,
+                            px4) == pytest.approx(landing_energy_wh(plan.energy, plan.altitude_m, px4))
+
+
+def test_the_landing_reserve_grows_without_an_energy_counter():
+    assert landing_reserve(0.25, energy_counter=True) == 0.25
+    assert landing_reserve(0.25, energy_counter=False) == pytest.approx(0.25 + PERCENT_ONLY_MARGIN)
+    assert landing_reserve(0.85, energy_counter=False) == 0.9  # never more than 90 % of the pack
+
+
+def test_the_split_capacity_leaves_the_reserve_after_px4s_take_off_and_landing():
+    model = EnergyModel()
+    px4 = Px4Profile()
+    overhead = sortie_overhead_wh(model, 10.0, px4)
+    cap = split_capacity_wh(20.0, model, 10.0, 0.25, px4)
+    # What the splitter may plan (its usable share) plus PX4's overhead is the usable pack.
+    assert cap * (1 - 0.25) + overhead == pytest.approx(20.0 * (1 - 0.25))
+    assert split_capacity_wh(overhead / 2, model, 10.0, 0.25, px4) == 1e-6  # never zero or less
+
+
+def test_swath_runs_and_path_lengths():
+    plan = small_plan()
+    runs = swath_runs(plan.route)
+    sweep = [w for w in plan.route.waypoints if w.swath is not None]
+    assert [w for r in runs for w in r.waypoints] == sweep
+    assert all(len({w.swath for w in r.waypoints}) == 1 for r in runs)
+    sortie = plan.sorties[0]
+    wps = sortie.waypoints
+    legs = [math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) for a, b in zip(wps, wps[1:])]
+    assert planned_path_m(sortie, -1) == planned_path_m(sortie, 0) == 0.0
+    assert planned_path_m(sortie, len(wps) - 1) == pytest.approx(sum(legs))
+    assert remaining_sortie_m(sortie, 0, wps[0].xy) == pytest.approx(sum(legs))
+    assert remaining_sortie_m(sortie, len(wps) - 1, wps[-1].xy) == 0.0

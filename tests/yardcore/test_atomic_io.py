@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from planner import atomic_io
+from yardcore import atomic_io
 
 
 def test_write_syncs_the_file_then_the_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from planner.flight_log import FlightLogTail
+from yardcore.flight_log import FlightLogTail
 
 
 def test_tail_returns_each_event_once_and_waits_for_a_torn_line(tmp_path: Path) -> None:

@@ -56,6 +56,15 @@ class CameraModel:
         return gsd_m_px * self.focal_px
 
 
+@dataclass(frozen=True)
+class TagSpec:
+    """The QR tags on the product stacks: side, modules across, height of the stack top above ground."""
+
+    size_m: float = 0.20
+    modules: int = 25
+    height_m: float = 1.5
+
+
 def readable_altitude_m(
     camera: CameraModel,
     tag_size_m: float,
