@@ -27,6 +27,12 @@ composed 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 
 Codes read on a downscaled copy get exact corners later (`refine_code`, or the pipeline's
 sub-pixel corners on the full-resolution frame).
+
+Corners follow `scanner.model`'s pixel convention (the centre of pixel (i, j) at (i, j)).
+zxing-cpp reports whole-pixel positions in the other one (pixel i covers [i, i + 1)), so
+`ZxingDecoder` moves them by −½ px; without that, every corner-based centre sat
+(+0.5, +0.5) px off (measured on `tests/scanner/test_tag_centre.py`'s frames: median 0.7 px,
+now 0.3 px), and codes read on a downscaled copy are mapped back centre to centre (`_shift`).
 """
 
 from __future__ import annotations
@@ -56,13 +62,15 @@ MIN_MODULE_PX_FOR_DOWNSCALE = 5.8  # 6 px/module nominal, less the decoder's ~3 
 MIN_MODULE_PX_FOR_THIRD = 4.4  # 1.5× downscale from 4.5 px/module nominal
 FULL_RES_WIDTH_PX = 2560  # frames narrower than this are decoded at full resolution
 QR_MODULES_V1 = 21
+ZXING_PIXEL_ORIGIN_PX = 0.5  # where zxing-cpp puts the centre of pixel (0, 0): it counts from pixel edges
 
 
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), full-resolution pixels
 
 
 class Decoder(Protocol):
-    """Finds QR symbols in a greyscale uint8 image. Corners are TL, TR, BR, BL of the symbol."""
+    """Finds QR symbols in a greyscale uint8 image. Corners are TL, TR, BR, BL of the symbol,
+    with the centre of pixel (i, j) at (i, j) (`scanner.model`)."""
 
     name: str
 
@@ -85,7 +93,9 @@ class ZxingDecoder:
     """zxing-cpp restricted to QR codes, no rotation/downscale/invert search (we do our own).
 
     With `return_errors`, symbols that were located but failed to decode come back with
-    `valid=False`, which drives the fallback passes.
+    `valid=False`, which drives the fallback passes. Corners are the outer corners of the
+    symbol as zxing-cpp places them (whole pixels; the fourth, BR, is extrapolated), moved
+    into the model's pixel convention.
     """
 
     name = "zxing-cpp"
@@ -106,10 +116,10 @@ class ZxingDecoder:
 
     def _decode(self, gray: np.ndarray, kw: dict) -> list[RawCode]:
         out = []
+        o = ZXING_PIXEL_ORIGIN_PX
         for b in self._zx.read_barcodes(gray, **kw):
             p = b.position
-            corners = _corners([(p.top_left.x, p.top_left.y), (p.top_right.x, p.top_right.y),
-                                (p.bottom_right.x, p.bottom_right.y), (p.bottom_left.x, p.bottom_left.y)])
+            corners = _corners([(q.x - o, q.y - o) for q in (p.top_left, p.top_right, p.bottom_right, p.bottom_left)])
             out.append(RawCode(b.text if b.valid else "", corners, bool(b.valid), _modules(b)))
         return out
 
@@ -191,7 +201,13 @@ def _roi(shape: tuple[int, ...], centre: Point, half_px: float) -> tuple[int, in
 
 
 def _shift(corners: Sequence[Point], dx: float, dy: float, scale: float = 1.0) -> tuple[Point, Point, Point, Point]:
-    return _corners([(x * scale + dx, y * scale + dy) for x, y in corners])
+    """`corners` of a view at offset (dx, dy), or of a copy shrunk by `scale`, in full-resolution pixels.
+
+    A shrunk copy's pixel centre x lies at scale · (x + ½) − ½ of the original: its pixel
+    edges, not its centres, coincide with the original's (`cv2.resize`, area or bilinear).
+    """
+    half = 0.5 * (scale - 1.0)
+    return _corners([(x * scale + half + dx, y * scale + half + dy) for x, y in corners])
 
 
 def _preprocessed(region: np.ndarray) -> list[tuple[str, np.ndarray]]:

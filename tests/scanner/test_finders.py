@@ -36,6 +36,29 @@ def test_side_and_centre_from_the_finders_are_unbiased(module_px, angle_deg, blu
     assert math.dist(centre, truth.center_px) < 0.05
 
 
+@pytest.mark.parametrize(("angle_deg", "glare_dn", "shadow_share"), [
+    (0.0, 120.0, 0.0), (31.0, 0.0, 0.55), (128.0, 90.0, 0.4),
+])
+def test_uneven_light_does_not_move_the_centre(angle_deg, glare_dn, shadow_share) -> None:
+    """Glare (additive, saturating) and the soft edge of a shadow (multiplicative) across the
+    finder patterns: edges stay where they are, a darkness centroid would not (0.5–2 px)."""
+    img = background(500, 500, seed=7)
+    truth = draw_tag(img, TagSpec("SB-271828", (250.3, 249.6), 5.0, angle_deg))
+    yy, xx = np.mgrid[0:500, 0:500].astype(np.float32)
+    lit = img.astype(np.float32) + glare_dn * np.exp(-((xx - 290.0) ** 2 + (yy - 215.0) ** 2) / (2 * 45.0 ** 2))
+    ramp = np.clip(0.5 + (xx - yy + 30.0) / 60.0, 0.0, 1.0)
+    lit *= 1.0 - shadow_share * ramp
+    img = cv2.GaussianBlur(np.clip(lit, 0, 255).astype(np.uint8), (0, 0), 0.8)
+    (code,) = zxingcpp.read_barcodes(img)
+    p = code.position
+    corners = tuple((q.x - 0.5, q.y - 0.5) for q in (p.top_left, p.top_right, p.bottom_right, p.bottom_left))
+    found = finder_geometry(img, corners, module_matrix("SB-271828").shape[0])
+    assert found is not None
+    centre, side = found
+    assert math.dist(centre, truth.center_px) < 0.1
+    assert side == pytest.approx(truth.side_px, rel=2e-3)
+
+
 def test_a_finder_cut_off_by_the_frame_edge_gives_none() -> None:
     img, corners, modules, _ = _drawn(4.0, 0.0, 0.5, seed=1)
     shift = corners[0][0] - 2.0  # move the symbol so its left finders touch the frame's left edge
