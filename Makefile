@@ -24,8 +24,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[all,test]'
 	touch $(STAMP)
 
+# Two rounds: the tests that only compute run on both cores (pytest-xdist); the flights that
+# race a vehicle against the wall clock (the simulated one at 40x, PX4 SIH at 5x) then run
+# alone, as they need the machine to themselves. Both rounds always run; either failing fails.
 test: install
-	$(BIN)/python -m pytest -q
+	@$(BIN)/python -m pytest -q -n 2 -m "not serial"; unit=$$?; \
+	$(BIN)/python -m pytest -q -m serial; serial=$$?; \
+	test $$unit -eq 0 -a $$serial -eq 0
 
 test-px4: install
 	$(BIN)/python -m pytest -q tests/px4

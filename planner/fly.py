@@ -490,7 +490,7 @@ class Flight:
         self._save(fs.set_phase(self.state, "armed"))
         self.vehicle.take_reached()  # whatever is queued belongs to an earlier mission
         try:
-            await self.vehicle.start_mission()
+            await self._start_mission()
         except VehicleError:
             self._save(fs.restart_active(self.state))  # it never took off
             raise
@@ -504,6 +504,31 @@ class Flight:
         await retry(self.vehicle.arm, attempts=self.options.arm_attempts,
                     backoff=self.options.retry_backoff, retry_on=(VehicleError,),
                     on_retry=lambda _, exc: log.warning("arming failed (%s); retrying", exc))
+
+    async def _start_mission(self) -> None:
+        """Switch the armed vehicle into its mission, re-arming first if it disarmed itself.
+
+        PX4 refuses the mission mode ("Switching to Mission is currently not available") for a
+        moment after an upload, until its navigator has checked the new mission; and it
+        disarms by itself after COM_DISARM_PRFLT seconds on the ground. A refusal is therefore
+        tried again, as a pilot would, before the sortie counts as not flown."""
+        tries = 0
+
+        async def attempt() -> None:
+            nonlocal tries
+            tries += 1
+            if tries > 1 and not self.vehicle.status().armed:
+                await self.vehicle.arm()
+            await self.vehicle.start_mission()
+
+        def retrying(failures: int, exc: BaseException) -> None:
+            log.warning("start mission failed (%s); attempt %d of %d", exc, failures + 1,
+                        self.options.arm_attempts)
+            self.flog.write("start_retry", attempt=failures, error=str(exc))
+
+        await retry(attempt, attempts=self.options.arm_attempts,
+                    backoff=self.options.retry_backoff, retry_on=(VehicleError,),
+                    on_retry=retrying)
 
     def _plan_waypoint(self, sortie: Sortie, j: int | None) -> int | None:
         """The index in the plan's route of the sortie's waypoint `j` (None: not a plan point)."""

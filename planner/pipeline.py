@@ -30,7 +30,14 @@ from planner.errors import InfeasiblePlan, ParameterError, YardError
 from planner.model import Area, Battery, Plan, Route, Sortie, Swath, Yard, area_parts
 from planner.route import MAX_BEND_VERTICES, PathFinder, bend_vertices, flyable_area
 from planner.sorties import DEFAULT_CORNER_S, plan_sorties, route_of
-from planner.swaths import Edges, edge_directions_deg, generate_swaths, sweep_stats
+from planner.swaths import (
+    Edges,
+    axis_bearing_deg,
+    edge_directions_deg,
+    generate_swaths,
+    line_bearing_deg,
+    sweep_stats,
+)
 from yardcore.camera import MIN_PX_PER_MODULE, CameraModel, TagSpec, px_per_module, readable_altitude_m
 from yardcore.energy import EnergyModel
 
@@ -163,7 +170,7 @@ def _best_sweep(flyable: Area, dock_xy: tuple[float, float], spacing: float, edg
     """The (angle, repaired swaths, sorties) with the shortest total flight."""
     edges = Edges.of(flyable)
     if o.angle_deg is not None:
-        shortlist = [float(o.angle_deg) % 180.0]
+        shortlist = [line_bearing_deg(float(o.angle_deg))]
     else:
         angles = candidate_angles(flyable)
         scores = []
@@ -216,7 +223,7 @@ def _radial_bearing(area: Area, dock_xy: tuple[float, float]) -> float | None:
     dx, dy = c.x - dock_xy[0], c.y - dock_xy[1]
     if math.hypot(dx, dy) < 1e-6:
         return None
-    return round(math.degrees(math.atan2(dx, dy)) % 180.0, 6)
+    return axis_bearing_deg(dx, dy)
 
 
 def _axis_bearings(area: Area) -> tuple[float, ...]:
@@ -225,7 +232,7 @@ def _axis_bearings(area: Area) -> tuple[float, ...]:
     if len(ring) < 3:
         return ()
     d = np.diff(ring[:3], axis=0)
-    return tuple(round(math.degrees(math.atan2(x, y)) % 180.0, 6) for x, y in d)
+    return tuple(axis_bearing_deg(float(x), float(y)) for x, y in d)
 
 
 def _distinct(angles: list[float], k: int, min_sep_deg: float = 3.0) -> list[float]:

@@ -120,9 +120,23 @@ def generate_swaths(area: Area, angle_deg: float, spacing_m: float, edge_offset_
                  for i in range(len(x0)))
 
 
+def line_bearing_deg(bearing_deg: float) -> float:
+    """`bearing_deg` as the bearing of a line: in [0, 180), to 1e-6°.
+
+    Rounded before the modulo: a direction a hair short of 180° (or of 0° from below) would
+    otherwise come out as 180.0, which is the same line as 0° and outside plan.json's range.
+    """
+    return round(bearing_deg, 6) % 180.0
+
+
+def axis_bearing_deg(dx_m: float, dy_m: float) -> float:
+    """The bearing in [0, 180) of the line along (dx_m east, dy_m north), to 1e-6°."""
+    return line_bearing_deg(math.degrees(math.atan2(dx_m, dy_m)))
+
+
 def edge_directions_deg(area: Area, min_length_m: float = 0.0) -> list[float]:
     """Bearings in [0, 180) of the area's ring edges at least `min_length_m` long."""
     e = Edges.of(area).xyxy
     dx, dy = e[:, 2] - e[:, 0], e[:, 3] - e[:, 1]
     keep = np.hypot(dx, dy) >= min_length_m
-    return sorted({round(float(math.degrees(math.atan2(x, y))) % 180.0, 6) for x, y in zip(dx[keep], dy[keep])})
+    return sorted({axis_bearing_deg(float(x), float(y)) for x, y in zip(dx[keep], dy[keep])})

@@ -31,17 +31,19 @@ def fly_command() -> list[str]:
     return [sys.executable, "-m", "planner.cli", "fly"]
 
 
-def plan_dir(tmp_path: Path, battery_wh: float, all_outputs: bool = False) -> tuple[Path, Plan]:
-    """Write the small test yard's plan for a `battery_wh` pack (with `all_outputs`, also the
-    sortie-NN.plan files and the rest of `yard-plan plan`'s outputs); return (OUTDIR, the plan
-    as read back)."""
+def plan_dir(tmp_path: Path, battery_wh: float, all_outputs: bool = False,
+             size_m: tuple[float, float] = (80.0, 60.0)) -> tuple[Path, Plan]:
+    """Write the plan of a small test yard (`size_m`, width × height) for a `battery_wh` pack
+    (with `all_outputs`, also the sortie-NN.plan files and the rest of `yard-plan plan`'s
+    outputs); return (OUTDIR, the plan as read back)."""
     from planner.outputs import write_outputs
 
     outdir = tmp_path / "plan"
+    plan = small_plan(battery_wh, size_m)
     if all_outputs:
-        write_outputs(outdir, small_plan(battery_wh))
+        write_outputs(outdir, plan)
     else:
-        write_plan(outdir, small_plan(battery_wh))
+        write_plan(outdir, plan)
     return outdir, read_plan(outdir / "plan.json")
 
 

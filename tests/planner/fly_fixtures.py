@@ -24,7 +24,9 @@ def small_yard_geojson(width_m: float = 80.0, height_m: float = 60.0) -> dict:
     ]}
 
 
-@lru_cache(maxsize=4)
-def small_plan(battery_wh: float = 5.0) -> Plan:
-    """An 80 × 60 m yard; with a 5 Wh pack it needs 3 sorties."""
-    return plan_yard(parse_yard(small_yard_geojson()), PlanOptions(battery=Battery(battery_wh, 0.25)))
+@lru_cache(maxsize=8)
+def small_plan(battery_wh: float = 5.0, size_m: tuple[float, float] = (80.0, 60.0)) -> Plan:
+    """A `size_m` (width, height) yard, by default 80 × 60 m, where a 5 Wh pack needs 3
+    sorties (40 × 60 m: 3 sorties on 3 Wh, one on 20 Wh)."""
+    return plan_yard(parse_yard(small_yard_geojson(*size_m)),
+                     PlanOptions(battery=Battery(battery_wh, 0.25)))

@@ -17,11 +17,16 @@ from tests.planner.fly_fixtures import small_plan
 from yardcore.flight_log import FlightLog, read_flight_log
 
 
+class MissionStarted(Exception):
+    pass
+
+
 class FakeVehicle:
     """A vehicle on the ground at the dock, ready and charged; it records what it is asked."""
 
     def __init__(self, plan, corrupt_readback: bool = False, refuse_arm: bool = False,
-                 upload_timeouts: int = 0, refuse_upload: bool = False) -> None:
+                 upload_timeouts: int = 0, refuse_upload: bool = False,
+                 start_denials: int = 0) -> None:
         lon, lat = plan.yard.dock_lonlat
         self._status = VehicleStatus(
             connected=True, landed_state="on_ground", flight_mode="hold", lat_deg=lat,
@@ -35,6 +40,8 @@ class FakeVehicle:
         self.refuse_arm = refuse_arm
         self.upload_timeouts = upload_timeouts  # the first this many uploads time out
         self.refuse_upload = refuse_upload
+        self.start_denials = start_denials  # the first this many mission starts are refused
+        self.start_calls = 0
 
     def status(self) -> VehicleStatus:
         # The vehicle clock runs on, so the warm-up margin passes.
@@ -75,9 +82,15 @@ class FakeVehicle:
         self.arm_calls += 1
         if self.refuse_arm:
             raise VehicleError("arm refused: COMMAND_DENIED")
+        self._status = dataclasses.replace(self._status, armed=True)
 
     async def start_mission(self) -> None:
-        raise AssertionError("not expected to start")
+        self.start_calls += 1
+        if self.start_calls <= self.start_denials:
+            # As PX4 right after an upload; it disarms itself on the ground a while later.
+            self._status = dataclasses.replace(self._status, armed=False)
+            raise VehicleError("start mission refused: DENIED")
+        raise MissionStarted  # what follows the take-off is not these tests' business
 
     async def hold(self) -> None:
         pass
@@ -163,6 +176,25 @@ async def test_arming_refused_keeps_the_sortie_and_a_restart_flies_it_again(tmp_
     assert vehicle2.uploads == 1
     assert [e["sortie"] for e in read_flight_log(tmp_path / "flight-log.jsonl")
             if e["event"] == "sortie_start"] == [1, 1]
+
+
+async def test_a_refused_mission_start_is_tried_again_and_rearms_a_disarmed_vehicle(tmp_path):
+    vehicle = FakeVehicle(small_plan(), start_denials=2)
+    with pytest.raises(MissionStarted):
+        await _flight(tmp_path, vehicle).run()
+    assert vehicle.start_calls == 3 and vehicle.arm_calls == 3
+    retries = [e for e in read_flight_log(tmp_path / "flight-log.jsonl")
+               if e["event"] == "start_retry"]
+    assert [e["attempt"] for e in retries] == [1, 2] and "DENIED" in retries[0]["error"]
+
+
+async def test_a_mission_start_refused_every_time_keeps_the_sortie(tmp_path):
+    vehicle = FakeVehicle(small_plan(), start_denials=3)
+    with pytest.raises(VehicleError, match="start mission refused"):
+        await _flight(tmp_path, vehicle).run()
+    assert vehicle.start_calls == 3
+    state = fs.load_state(tmp_path / "flight-state.json")
+    assert state.active is None and [s.number for s in state.pending] == [1, 2, 3]
 
 
 async def test_a_state_file_from_another_plan_is_refused(tmp_path):

@@ -83,3 +83,18 @@ def test_without_jsonschema_broken_plans_still_raise_plan_file_error(small_batte
     (tmp_path / "plan.json").write_text(json.dumps(doc))
     with pytest.raises(PlanFileError, match="inconsistent plan"):
         read_plan(tmp_path / "plan.json")
+
+
+def test_a_yard_swept_due_north_south_reads_back(tmp_path: Path) -> None:
+    # A 40 × 60 m rectangle: its long sides run a hair off due south, whose bearing once came
+    # out as 180.0 and made the planner write a plan.json that its own reader refused.
+    from planner.geojson_io import parse_yard
+    from planner.model import Battery
+    from planner.pipeline import PlanOptions, plan_yard
+    from tests.planner.fly_fixtures import small_yard_geojson
+
+    plan = plan_yard(parse_yard(small_yard_geojson(40.0, 60.0)),
+                     PlanOptions(battery=Battery(20.0, 0.25)))
+    write_plan(tmp_path, plan)
+    back = read_plan(tmp_path / "plan.json")
+    assert 0.0 <= back.angle_deg < 180.0 and back.angle_deg == plan.angle_deg

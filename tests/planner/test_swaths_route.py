@@ -12,9 +12,31 @@ from shapely.geometry import LineString, Point, Polygon, box
 
 from planner.errors import InfeasiblePlan
 from planner.route import COVER_TOL_M, PathFinder, flyable_area, order_swaths, path_length_m, shortest_path
-from planner.swaths import Edges, generate_swaths, line_levels, sweep_stats
+from planner.swaths import (
+    Edges,
+    axis_bearing_deg,
+    generate_swaths,
+    line_bearing_deg,
+    line_levels,
+    sweep_stats,
+)
 
 U = box(0, 0, 100, 60).difference(box(30, 15, 70, 45))   # a rectangle with a building hole
+
+
+@pytest.mark.parametrize("bearing, line", [
+    (0.0, 0.0), (180.0, 0.0), (-1e-20, 0.0), (-90.0, 90.0), (179.9999999, 0.0),
+    (179.999999, 179.999999), (359.9999999, 0.0), (540.25, 0.25),
+])
+def test_line_bearings_lie_in_0_to_180(bearing: float, line: float) -> None:
+    assert line_bearing_deg(bearing) == pytest.approx(line, abs=1e-9)
+    assert 0.0 <= line_bearing_deg(bearing) < 180.0
+
+
+@given(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3))
+def test_axis_bearings_lie_in_0_to_180(dx: float, dy: float) -> None:
+    # An edge running a hair west of due south once came out as 180.0, which plan.json refuses.
+    assert 0.0 <= axis_bearing_deg(dx, dy) < 180.0
 
 
 @pytest.mark.parametrize("angle", [0.0, 30.0, 90.0, 137.0])

@@ -50,14 +50,20 @@ def battery_at_arms(record) -> list[int]:
     return out
 
 
+# Yards are as small as each promise allows: PX4 flies in vehicle time, CI waits in wall time.
+SMALL_M = (40.0, 60.0)  # 3 sorties on a 3 Wh pack, one on 20 Wh
+SMALLER_M = (40.0, 40.0)  # one sortie on a 5 Wh pack
+
+
 async def test_three_sortie_plan_covers_the_yard_with_recharges(px4_start, tmp_path):
-    outdir, plan = plan_dir(tmp_path, 5.0)
+    outdir, plan = plan_dir(tmp_path, 3.0, size_m=SMALL_M)
     assert len(plan.sorties) == 3
     lon, lat = plan.yard.dock_lonlat
     # A pack that holds what the plan expects at PX4's own pace, about 1.4× the plan's time
-    # per path (SIH's default battery empties half of itself in a minute and then stops:
-    # docs/px4.md; a tighter one is the next tests' business).
-    px4 = px4_start(lat, lon, **sim_battery(plan, 1 / 1.5))
+    # per path, with PX4's take-off and landing on top (SIH's default battery empties half
+    # of itself in a minute and then stops: docs/px4.md; a tighter one is the next tests'
+    # business).
+    px4 = px4_start(lat, lon, **sim_battery(plan, 1 / 1.8))
     with Recorder(px4) as rec:
         result = await fly(px4, outdir)
         record = rec.snapshot()
@@ -83,15 +89,15 @@ async def test_sih_default_battery_every_sortie_covers_new_swaths(px4_start, tmp
     first minute it reads like a pack that will be empty long before the sortie ends, and
     then stops draining. The executor returns early on such readings, as it must (on the
     5 Wh test pack PX4's return alone takes a quarter of it), but every sortie still sweeps
-    new swaths and PX4's own failsafe never acts. A Ctrl-C in the third sortie lets it land
+    new swaths and PX4's own failsafe never acts. A Ctrl-C in the second sortie lets it land
     and stops the flight."""
-    outdir, plan = plan_dir(tmp_path, 5.0)
+    outdir, plan = plan_dir(tmp_path, 5.0, size_m=SMALL_M)
     lon, lat = plan.yard.dock_lonlat
     px4 = px4_start(lat, lon)
     with Recorder(px4) as rec:
         proc = await start_fly(px4, outdir, px4.api_port)
-        await wait_for_event(outdir, lambda e: e["event"] == "sortie_start" and e["sortie"] == 3,
-                             timeout_s=vehicle_timeout_s(900.0))
+        await wait_for_event(outdir, lambda e: e["event"] == "sortie_start" and e["sortie"] == 2,
+                             timeout_s=vehicle_timeout_s(600.0))
         proc.send_signal(signal.SIGINT)  # finish this sortie, then stop
         result = await finish(proc, vehicle_timeout_s(600.0))
         record = rec.snapshot()
@@ -99,11 +105,11 @@ async def test_sih_default_battery_every_sortie_covers_new_swaths(px4_start, tmp
     landings = events(outdir, "landing")
     print(f"SIH default battery: new sweep per sortie {[e['new_sweep_m'] for e in landings]} m, "
           f"estimate at landings {[e['energy_scale'] for e in landings]}")
-    assert [e["sortie"] for e in landings] == [1, 2, 3]
+    assert [e["sortie"] for e in landings] == [1, 2]
     assert all(e["new_sweep_m"] >= 5.0 for e in landings), landings
     assert all(e["reason"] == "low_battery" for e in events(outdir, "rtl")), events(outdir, "rtl")
     assert not record.ever_in(AUTO_LAND)
-    assert record.arms() == 3
+    assert record.arms() == 2
 
 
 async def test_dry_run_compares_every_sortie_without_arming(px4_start, tmp_path):
@@ -131,7 +137,7 @@ def sim_battery(plan, faster: float = 1.0) -> dict[str, float]:
 
 
 async def test_battery_draining_faster_returns_before_px4s_failsafe(px4_start, tmp_path):
-    outdir, plan = plan_dir(tmp_path, 5.0)
+    outdir, plan = plan_dir(tmp_path, 5.0, size_m=SMALLER_M)
     lon, lat = plan.yard.dock_lonlat
     # 1.3×: with PX4's own pace (about 1.4× the plan's time per path) the pack then holds about
     # half of what the plan expects, and every swath still fits a full charge.
@@ -160,7 +166,7 @@ async def test_battery_draining_faster_returns_before_px4s_failsafe(px4_start, t
 
 
 async def test_sigkill_mid_sortie_then_restart_follows_px4_to_the_end(px4_start, tmp_path):
-    outdir, plan = plan_dir(tmp_path, 20.0)  # one long sortie
+    outdir, plan = plan_dir(tmp_path, 20.0, size_m=SMALL_M)  # one long sortie
     lon, lat = plan.yard.dock_lonlat
     px4 = px4_start(lat, lon, **sim_battery(plan))
     with Recorder(px4) as rec:
@@ -185,7 +191,7 @@ async def test_sigkill_mid_sortie_then_restart_follows_px4_to_the_end(px4_start,
 
 async def test_ten_second_link_loss_mid_sortie(px4_start, tmp_path):
     # One sortie long enough that PX4 is still in it when the 10 s (50 s of vehicle time) end.
-    outdir, plan = plan_dir(tmp_path, 20.0)
+    outdir, plan = plan_dir(tmp_path, 20.0, size_m=SMALL_M)
     lon, lat = plan.yard.dock_lonlat
     px4 = px4_start(lat, lon, **sim_battery(plan))
     client_port = px4.api_port + 1000  # only the relay sends there, inside PX4's namespace
