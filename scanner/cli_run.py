@@ -5,7 +5,7 @@ The options become a `scanner.daemon_config.DaemonConfig` in one place,
 
 Exit codes: 0 after a clean stop (end of a finite source, SIGTERM or SIGINT — the twin is flushed
 first), 2 for bad input (unknown source, bad URL, unreadable token file, a twin that is not
-ours), 1 for any other scanner failure.
+ours, a bad camera calibration), 1 for any other scanner failure.
 """
 
 from __future__ import annotations
@@ -88,6 +88,10 @@ def add_core_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--id-pattern", default=d.id_pattern, help=f"accepted product IDs (default {d.id_pattern})")
     p.add_argument("--hfov-deg", type=float, default=d.hfov_deg,
                    help=f"camera horizontal field of view (default {d.hfov_deg})")
+    p.add_argument("--camera-calibration", type=Path, default=None, metavar="FILE",
+                   help="OpenCV calibration file (YAML/XML with camera_matrix, distortion_coefficients, "
+                        "image_width, image_height, as OpenCV's calibration sample writes it): measured points "
+                        "are undistorted before any geometry; overrides --hfov-deg")
 
 
 def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:
@@ -95,6 +99,11 @@ def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:
 
     Raises `BadParameter` (exit 2) for a value out of its domain; the config checks them."""
     latency_s, estimate_latency = parse_latency(args.latency_ms)
+    calibration = None
+    if args.camera_calibration is not None:
+        from scanner.calibration_io import read_calibration
+
+        calibration = read_calibration(args.camera_calibration)
     return DaemonConfig(
         output=OutputConfig(twin_path=args.out, snapshot_s=args.snapshot_s, fresh=args.fresh),
         video=VideoConfig(source=args.source, pace_fps=args.pace_fps, latency_s=latency_s,
@@ -107,7 +116,8 @@ def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:
         upload=UploadConfig(url=args.upload or None, token_file=args.token_file, outbox_dir=args.outbox,
                             flush_timeout_s=args.flush_timeout_s),
         core=CoreConfig(tag_size_m=args.tag_size_m, tag_height_m=args.tag_height_m, tau_px=args.tau_px,
-                        tau_m=args.tau_m, id_pattern=args.id_pattern, hfov_deg=args.hfov_deg),
+                        tau_m=args.tau_m, id_pattern=args.id_pattern, hfov_deg=args.hfov_deg,
+                        calibration=calibration),
         flight_log_path=args.flight_log,
     )
 

@@ -131,6 +131,9 @@ class CoreConfig:
     tau_m: float | None = None  # the same in metres; overrides tau_px
     id_pattern: str = DEFAULT_ID_PATTERN  # accepted product IDs
     hfov_deg: float = DEFAULT_HFOV_DEG  # camera horizontal field of view
+    # The calibrated camera (`scanner.calibration_io.read_calibration`): its matrix and lens
+    # distortion replace `hfov_deg`, and measured points are undistorted. None: the pinhole.
+    calibration: CameraModel | None = None
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.tag_height_m):
@@ -139,6 +142,8 @@ class CoreConfig:
         self.pipeline()  # PipelineConfig checks τ, the tag size and the ID pattern
 
     def camera(self) -> CameraModel:
+        if self.calibration is not None:
+            return self.calibration
         try:
             return CameraModel(hfov_deg=self.hfov_deg)
         except ValueError as exc:

@@ -19,6 +19,11 @@ class BadParameter(ScannerError):
     """An option outside its domain: a bad regex, a negative size, tau_m without tag size."""
 
 
+class BadCalibration(BadParameter):
+    """A camera calibration file that cannot be read, is not OpenCV's calibration format, holds
+    values no camera has, or was made for frames of another shape than the ones scanned."""
+
+
 class SourceError(ScannerError):
     """A frame source (folder, video, pose CSV) that cannot be opened or parsed."""
 

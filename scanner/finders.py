@@ -59,6 +59,23 @@ def finder_geometry(gray: np.ndarray, corners_px: Sequence[Point], modules: int)
     """(centre, side) in pixels of the symbol whose TL, TR, BR, BL corners are `corners_px`,
     from its finder patterns; None when a finder cannot be measured (cut off, low contrast,
     its pattern not found, or too far from where the corners put it)."""
+    centres = finder_centres(gray, corners_px, modules)
+    return None if centres is None else geometry_from_finders(centres, modules)
+
+
+def geometry_from_finders(centres: Sequence[Point], modules: int) -> tuple[Point, float]:
+    """(centre, side) of an N-module symbol from its TL, TR, BL finder centres (N − 7 modules
+    apart): the midpoint of the TR–BL diagonal, and the mean finder spacing × N / (N − 7)."""
+    c_tl, c_tr, c_bl = centres
+    span = modules - 7
+    side = modules / span * 0.5 * (math.dist(c_tr, c_tl) + math.dist(c_bl, c_tl))
+    return (0.5 * (c_tr[0] + c_bl[0]), 0.5 * (c_tr[1] + c_bl[1])), side
+
+
+def finder_centres(gray: np.ndarray, corners_px: Sequence[Point], modules: int
+                   ) -> tuple[Point, Point, Point] | None:
+    """The TL, TR and BL finder centres in pixels of the symbol with corners `corners_px` (as
+    `finder_geometry`), or None when one cannot be measured."""
     (x0, y0), (x1, y1), _, (x3, y3) = corners_px
     # Affine map from module coordinates (x right, y down, origin at the symbol's TL corner),
     # in plain floats: numpy on 2-vectors costs more than the maths.
@@ -74,9 +91,7 @@ def finder_geometry(gray: np.ndarray, corners_px: Sequence[Point], modules: int)
     if centres is None:
         return None
     c_tl, c_tr, c_bl = centres
-    span = modules - 7
-    side = modules / span * 0.5 * (math.dist(c_tr, c_tl) + math.dist(c_bl, c_tl))
-    return (0.5 * (c_tr[0] + c_bl[0]), 0.5 * (c_tr[1] + c_bl[1])), side
+    return c_tl, c_tr, c_bl
 
 
 def _finder_centres(gray: np.ndarray, guesses: Sequence[Point], ex: Point, ey: Point) -> list[Point] | None:

@@ -89,13 +89,19 @@ class RawCode:
 
 @dataclass(frozen=True)
 class Tag:
-    """A decoded, validated tag at full-frame resolution."""
+    """A decoded, validated tag at full-frame resolution.
+
+    `finders_px` are the TL, TR and BL finder-pattern centres the centre and side were
+    measured from (`scanner.finders`), None when they could not be measured (the centre and
+    side then come from the corners).
+    """
 
     id: str
     corners_px: tuple[Point, Point, Point, Point]
     center_px: Point
     side_px: float
     module_px: float
+    finders_px: tuple[Point, Point, Point] | None = None
 
 
 @dataclass(frozen=True)
@@ -167,7 +173,12 @@ class GeoFix:
 
 @dataclass(frozen=True)
 class FrameResult:
-    """Everything the pipeline learnt from one frame; the input to `TrustGraph.update`."""
+    """Everything the pipeline learnt from one frame; the input to `TrustGraph.update`.
+
+    With a calibrated camera (`PipelineConfig.camera` not a plain pinhole) the detections'
+    points and lengths are those of the ideal pinhole image, the lens distortion removed
+    (`scanner.undistort`); otherwise they are the raw image's.
+    """
 
     provenance: Provenance
     width_px: int

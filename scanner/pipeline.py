@@ -1,8 +1,9 @@
 """Per-frame pipeline (Algorithm 1, one iteration): frame + optional pose → `FrameResult`.
 
 grey once → decode (`decode.find_tags`) → validate payloads → sub-pixel tag corners →
-rings and Algorithm 2 (`rings.find_ring`) → each tag's own plane from its apparent size
-(`georef.tag_plane_offsets_m`) → Algorithm 3 on neighbouring pairs, north-up when the
+rings and Algorithm 2 (`rings.find_ring`) → with a calibrated camera, every measured point
+moved into the ideal pinhole image (`undistort`) → each tag's own plane from its apparent
+size (`georef.tag_plane_offsets_m`) → Algorithm 3 on neighbouring pairs, north-up when the
 heading is known, with metric offsets → georeference when the pose and camera allow.
 The frame is never copied beyond the grey conversion and two small copies (1/2 and 1/4
 scale, ~2.6 MB for 4K); every region is a view.
@@ -40,7 +41,7 @@ from scanner.decode import (
 )
 from scanner.direction import DEFAULT_TAU_PX, classify, rotate_north_up
 from scanner.errors import BadImage, BadParameter
-from scanner.finders import finder_geometry
+from scanner.finders import finder_centres, geometry_from_finders
 from scanner.georef import focal_px_for, georeference, tag_plane_offsets_m
 from scanner.model import (
     Detection,
@@ -57,6 +58,7 @@ from scanner.model import (
 from scanner.payload import DEFAULT_ID_PATTERN, compile_id_pattern, escape_text, validate_payload
 from scanner.rings import RingConfig, find_ring
 from scanner.tracking import Track, predicted_boxes
+from scanner.undistort import frame_camera, undistort_detections
 from yardcore.camera import CameraModel
 from yardcore.geodesy import offset_to_latlon
 
@@ -71,7 +73,9 @@ class PipelineConfig:
 
     `tag_size_m` is the physical edge of the QR symbol; it sets the metric scale. `tau_m`
     (needs `tag_size_m`) overrides `tau_px`. `neighbours_k` limits relations to each tag's
-    k nearest tags in the frame (0 = all pairs). `camera` enables georeferencing.
+    k nearest tags in the frame (0 = all pairs). `camera` enables georeferencing; a camera
+    with a calibration (`CameraModel.is_pinhole` False: distortion, principal point or fy/fx
+    of its own) also has every measured point undistorted before any geometry.
     """
 
     tau_px: float = DEFAULT_TAU_PX
@@ -211,6 +215,7 @@ class Pipeline:
         self.module_px_hint: float | None = None
         self.ring_per_side: float | None = None  # running estimate of ring radius / tag side
         self.tracks: tuple[Track, ...] = ()  # the tags of the last frame (`tracking`)
+        self._frame_cameras: dict[tuple[int, int], CameraModel] = {}
 
     def process_frame(self, frame: object, pose: Pose | None = None, frame_index: int = 0,
                       t_s: float | None = None) -> FrameResult:
@@ -261,6 +266,10 @@ class Pipeline:
                 if again is not code:
                     tag, _ = _tag(again, gray)
             detections.append(Detection(tag, ring, ring.center_px if ring else tag.center_px))
+        raw = detections
+        if cfg.camera is not None and not cfg.camera.is_pinhole:
+            # Geometry from here on is the ideal pinhole's; decoding and tracking keep the raw image.
+            detections = list(undistort_detections(raw, self._frame_camera(w, h)))
         tags = [d.tag for d in detections]
         scale = cfg.tag_size_m / median(t.side_px for t in tags) if cfg.tag_size_m and tags else None
         tau_px = cfg.tau_m / scale if cfg.tau_m is not None and scale else cfg.tau_px
@@ -288,10 +297,20 @@ class Pipeline:
         result = FrameResult(prov, w, h, tuple(detections), tuple(rejected), relations,
                              "image" if heading is None else "north-up", scale, heading, tau_px, geo,
                              (time.perf_counter() - t0) * 1000.0, tuple(passes))
-        if result.min_module_px is not None:
-            self.module_px_hint = result.min_module_px
-        self.tracks = tuple(Track(d.id, d.tag.center_px, d.tag.side_px) for d in detections)
+        # The decode hint and the tracks describe the raw image, where the decoder looks.
+        min_module_px = min((d.tag.module_px for d in raw), default=None)
+        if min_module_px is not None:
+            self.module_px_hint = min_module_px
+        self.tracks = tuple(Track(d.id, d.tag.center_px, d.tag.side_px) for d in raw)
         return result
+
+    def _frame_camera(self, width_px: int, height_px: int) -> CameraModel:
+        """The configured camera scaled to this frame size (cached; BadCalibration if it cannot be)."""
+        key = (width_px, height_px)
+        if key not in self._frame_cameras:
+            assert self.config.camera is not None
+            self._frame_cameras[key] = frame_camera(self.config.camera, width_px, height_px)
+        return self._frame_cameras[key]
 
     def _tracked(self, gray: np.ndarray, codes: list[FoundCode], passes: list[str]) -> tuple[list[FoundCode], list[str]]:
         """`codes` plus the last frame's tags read again where the frame motion puts them."""
@@ -316,18 +335,21 @@ def _tag(code: FoundCode, gray: np.ndarray | None = None) -> tuple[Tag, bool]:
     within ~1 %; `cv2.cornerSubPix` on the three finder-pattern corners (window ≈ 0.8 module)
     brings the corners within ~0.1 px but still reads the side 0.2–0.6 % short (pulled by the
     finder's inner edge), and the side sets each tag's distance, hence every metric offset.
-    So the sub-pixel corners only seed `scanner.finders.finder_geometry`, whose finder
+    So the sub-pixel corners only seed `scanner.finders.finder_centres`, whose finder
     centroids give the side within ~0.07 % (no bias) and the centre within ~0.03 px.
     Returns the tag and whether the sub-pixel geometry succeeded.
     """
     centre, side = tag_geometry(code.corners_px)
     exact = False
+    finders = None
     module_px = side / code.modules
     if gray is not None and module_px >= 2.0:
-        found = finder_geometry(gray, _subpixel_corners(gray, code, module_px), code.modules)
-        if found is not None and abs(found[1] - side) < 0.05 * side:
-            (centre, side), exact = found, True
-    return Tag(code.text, code.corners_px, centre, side, side / code.modules), exact
+        found = finder_centres(gray, _subpixel_corners(gray, code, module_px), code.modules)
+        if found is not None:
+            f_centre, f_side = geometry_from_finders(found, code.modules)
+            if abs(f_side - side) < 0.05 * side:
+                centre, side, finders, exact = f_centre, f_side, found, True
+    return Tag(code.text, code.corners_px, centre, side, side / code.modules, finders), exact
 
 
 def _subpixel_corners(gray: np.ndarray, code: FoundCode, module_px: float) -> tuple[Point, ...]:

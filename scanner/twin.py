@@ -303,11 +303,15 @@ def rejected_total(evidence: Mapping[str, Any]) -> int:
 def twin_parameters(config: Any, verify_below: float = VERIFY_BELOW) -> dict[str, Any]:
     """The `parameters` block for a `PipelineConfig`."""
     cam = config.camera
+    camera: dict[str, Any] | None = None
+    if cam is not None:
+        camera = {"hfov_deg": cam.hfov_deg, "image_w_px": cam.image_w_px, "image_h_px": cam.image_h_px}
+        if not cam.is_pinhole:  # a calibrated camera: what its points were undistorted with
+            camera["camera_matrix"] = [[round(float(v), 6) for v in row] for row in cam.camera_matrix()]
+            camera["distortion"] = [float(v) for v in cam.distortion]
     return {"tau_px": config.tau_px, "tau_m": config.tau_m, "tag_size_m": config.tag_size_m,
             "id_pattern": config.id_pattern, "verify_below": verify_below, "neighbours_k": config.neighbours_k,
-            "camera": None if cam is None else {"hfov_deg": cam.hfov_deg, "image_w_px": cam.image_w_px,
-                                                 "image_h_px": cam.image_h_px},
-            "trust": dict(TRUST_CONSTANTS)}
+            "camera": camera, "trust": dict(TRUST_CONSTANTS)}
 
 
 def build_twin(graph: TrustGraph, layout: Layout | None = None, params: Mapping[str, Any] | None = None, *,

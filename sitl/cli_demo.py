@@ -55,6 +55,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames-per-footprint", type=float, default=DEFAULT_FRAMES_PER_FOOTPRINT,
                    help="frames rendered while the ground moves one along-track footprint (default "
                         f"{DEFAULT_FRAMES_PER_FOOTPRINT:g}; a 30 fps camera at 5 m/s gives ~26)")
+    p.add_argument("--camera", default="ideal", metavar="LIST",
+                   help="comma-separated cameras to run each preset through: ideal (pinhole, exact poses; "
+                        "default), realistic (lens distortion, rolling shutter, 1/500 s blur, GNSS without RTK, "
+                        "attitude and timing noise), realistic-rtk (the same with RTK)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(run=run_bench_cmd)
 
@@ -80,16 +84,29 @@ def parse_presets(text: str) -> list[tuple[str, int]]:
     return out
 
 
+def parse_cameras(text: str) -> tuple[str, ...]:
+    """The `--camera` list: names of `sitl.conditions.CAMERAS`, in the order given, once each."""
+    from sitl.conditions import CAMERAS
+
+    names = tuple(dict.fromkeys(t.strip() for t in text.split(",") if t.strip()))
+    unknown = [n for n in names if n not in CAMERAS]
+    if unknown or not names:
+        what = f"unknown camera {unknown[0]!r}" if unknown else "no camera named"
+        raise ScenarioError(f"--camera: {what}; choose from {', '.join(CAMERAS)}")
+    return names
+
+
 def run_bench_cmd(args: argparse.Namespace) -> int:
     import sys
 
     from sitl.bench_paper import run_bench
 
     presets = parse_presets(args.presets)
+    cameras = parse_cameras(args.camera)
     if not 1.0 <= args.frames_per_footprint <= 100.0:
         raise ScenarioError("--frames-per-footprint must lie in [1, 100]")
-    print(run_bench(presets, args.out, args.results, args.seed, not args.no_progress, args.frames_per_footprint),
-          end="")
+    print(run_bench(presets, args.out, args.results, args.seed, not args.no_progress, args.frames_per_footprint,
+                    cameras), end="")
     print(f"written {args.results}", file=sys.stderr)
     return 0
 

@@ -24,7 +24,8 @@ Frame rate. Between two frames the ground must move less than a third of the foo
 track, so the camera rate scales with the speed factor F:
 ``fps = F · speed_m_s / (footprint_h_m / 3)``. `choose_speed_factor` picks the largest F whose
 rate the machine can render and scan (`max_fps`: measured before the flight by
-`sitl.frame_budget`, unless ``--max-fps`` gives it), unless ``--speed-factor`` forces one.
+`sitl.frame_budget`, unless ``--max-fps`` gives it), less what PX4 SIH itself takes when it is
+the vehicle, unless ``--speed-factor`` forces one.
 
 All ports are free ports on 127.0.0.1 chosen at start, so a demo never meets a real PX4 on
 14540/14550 or another demo.
@@ -47,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl.errors import DemoError
-from sitl.frame_budget import measure_frame_cost, plan_camera, sustainable_fps
+from sitl.frame_budget import UTILISATION, measure_frame_cost, plan_camera, sustainable_fps
 from sitl.netns import LoopbackNamespace
 from sitl.px4_sitl import Px4Config, Px4Sitl, battery_params
 from yardcore.atomic_io import read_json
@@ -62,6 +63,9 @@ DEFAULT_OUT = Path("out/demo")
 FOOTPRINT_FRACTION = 1.0 / 3.0
 STOP_TIMEOUT_S = 20.0
 PX4_SPEED_FACTOR = 5.0  # what PX4 SIH keeps up with on 2 cores
+# PX4 SIH's CPU per unit of speed factor, which the camera and scanner cannot have: 0.73 cores
+# at 5× measured on the v1.15.4 SIH build of ../shared/px4-sitl (2 cores), rounded up.
+PX4_CORES_PER_FACTOR = 0.15
 
 
 @dataclass(frozen=True)
@@ -115,9 +119,17 @@ def required_fps(speed_factor: float, speed_m_s: float, footprint_h_m: float) ->
     return speed_factor * speed_m_s / (footprint_h_m * FOOTPRINT_FRACTION)
 
 
-def choose_speed_factor(speed_m_s: float, footprint_h_m: float, max_fps: float, cap: float = 50.0) -> float:
-    """The largest speed factor (≤ `cap`, ≥ 1) whose required frame rate fits in `max_fps`."""
-    f = max_fps * footprint_h_m * FOOTPRINT_FRACTION / speed_m_s
+def choose_speed_factor(speed_m_s: float, footprint_h_m: float, max_fps: float, cap: float = 50.0,
+                        vehicle_share_per_factor: float = 0.0) -> float:
+    """The largest speed factor (≤ `cap`, ≥ 1) whose required frame rate fits in `max_fps`.
+
+    `vehicle_share_per_factor`: the share of that frame budget the vehicle's own simulation
+    takes per unit of speed factor (PX4 SIH's grows with it; ours is negligible), so that
+    camera and scanner keep up with the vehicle beside them: F · speed / (footprint / 3) ≤
+    max_fps · (1 − F · share).
+    """
+    per_factor_fps = speed_m_s / (footprint_h_m * FOOTPRINT_FRACTION)
+    f = max_fps / (per_factor_fps + max_fps * vehicle_share_per_factor)
     return max(1.0, min(cap, math.floor(f * 10) / 10))
 
 
@@ -345,9 +357,13 @@ async def run_demo(config: DemoConfig, *, show_progress: bool = True,
     print("\n".join(plan_log.splitlines()[1:]))
     plan = read_json(out / "plan.json", DemoError)
     speed_m_s, footprint_h_m, w_px, h_px = plan_camera(plan)
+    px4_share = 0.0
+    if config.px4 is not None and config.max_fps is None:
+        px4_share = PX4_CORES_PER_FACTOR / (UTILISATION * (os.cpu_count() or 1))
     factor = config.speed_factor or choose_speed_factor(
         speed_m_s, footprint_h_m, await camera_budget(config, out),
-        cap=PX4_SPEED_FACTOR if config.px4 is not None else 50.0)
+        cap=PX4_SPEED_FACTOR if config.px4 is not None else 50.0,
+        vehicle_share_per_factor=px4_share)
     fps = required_fps(factor, speed_m_s, footprint_h_m)
     lat, lon = dock_of(plan)
     ports = Ports.free()

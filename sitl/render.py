@@ -8,7 +8,8 @@ Geometry
     view); image x = body right, image y = body backward, so at heading 0 the image is
     north-up. Pinhole with the shared `yardcore.camera.CameraModel` intrinsics: fx = fy =
     `focal_px`, principal point (W/2, H/2) in OpenCV pixel coordinates (pixel centres at
-    integers), no distortion.
+    integers); the condition may add lens distortion (OpenCV's model, `lens_camera`) and a
+    rolling shutter.
 
 Rendering (painter's algorithm, nearest last)
     1. ground: a tileable procedural texture warped at half resolution with one homography,
@@ -16,8 +17,12 @@ Rendering (painter's algorithm, nearest last)
     2. per visible stack, farthest first: its visible side faces, the top face drawn as a
        bundle of bars with straps, then its label warped with `cv2.warpPerspective` on a
        small ROI at the stack's height (so the tag's perspective is exact);
-    3. glare on a local ROI, then whole-frame passes: motion blur, gain (light, tint,
-       gradient, vignette, contrast), rain streaks, sensor noise, JPEG.
+    3. glare on a local ROI;
+    4. with lens distortion or a rolling shutter, one remap of that ideal image (drawn with a
+       margin wide enough for the remap's sources, `Renderer._through_lens`): each output
+       pixel samples the ideal image where the lens and the row's exposure time put it;
+    5. whole-frame passes: motion blur, gain (light, tint, gradient, vignette, contrast),
+       rain streaks, sensor noise, JPEG.
 
 Only products whose projection meets the image are drawn. Textures, labels and noise fields
 are made once per renderer and reused, so a 4K frame costs a few tens of milliseconds.
@@ -25,9 +30,10 @@ are made once per renderer and reused, so a 4K frame costs a few tens of millise
 
 from __future__ import annotations
 
+import copy
 import math
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import cv2
@@ -65,6 +71,30 @@ class Pose:
 def intrinsics(camera: CameraModel) -> np.ndarray:
     f = camera.focal_px
     return np.array([[f, 0.0, camera.image_w_px / 2.0], [0.0, f, camera.image_h_px / 2.0], [0.0, 0.0, 1.0]])
+
+
+def lens_camera(camera: CameraModel, cond: Condition) -> CameraModel:
+    """The camera as `render` images under `cond`: the pinhole's intrinsics (`intrinsics`) with
+    the condition's distortion coefficients, i.e. what calibrating this camera would find and
+    what the scanner is given as its calibration."""
+    return replace(camera, distortion=cond.distortion)
+
+
+def extrinsics(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """(rvec, tvec) of `pose` as `cv2.projectPoints` takes them (world → camera)."""
+    r = rotation_world_to_camera(pose)
+    rvec, _ = cv2.Rodrigues(r)
+    return rvec.reshape(3), -r @ camera_centre(pose)
+
+
+def project_points_lens(camera: CameraModel, cond: Condition, pose: Pose, points_m: np.ndarray) -> np.ndarray:
+    """World points (N, 3) to pixels (N, 2) of the frame `render` draws under `cond`, through its
+    lens distortion (`cv2.projectPoints` with `intrinsics` and `cond.distortion`). The
+    rolling shutter is not included (it depends on the speed)."""
+    rvec, tvec = extrinsics(pose)
+    dist = np.array(cond.distortion, np.float64) if cond.distortion else None
+    uv, _ = cv2.projectPoints(np.asarray(points_m, np.float64).reshape(-1, 1, 3), rvec, tvec, intrinsics(camera), dist)
+    return uv.reshape(-1, 2)
 
 
 _ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -181,6 +211,8 @@ class Renderer:
         self._looks = [_look(p) for p in self.products]
         self._labels: dict[tuple, TagImage] = {}
         self._taller_neighbours = self._neighbours(SHADOW_REACH_M)
+        self._plane_z_m = float(np.median(self._heights)) if n else 0.0
+        self._views: dict[tuple[int, int], Renderer] = {}
 
     # ------------------------------------------------------------------ public
     def render(self, pose: Pose, cond: Condition = PRESETS["indoor"], frame_index: int = 0,
@@ -189,14 +221,23 @@ class Renderer:
         for a pose the nadir camera cannot show (tilt over 30°, below 0.5 m, or within 0.3 m
         of the top of a stack near its view).
 
-        `speed_m_s` drives the motion blur of conditions with an exposure time. With
-        `compress=False` the condition's JPEG round trip is left to the caller's own encoder
-        (the live stream encodes at `cond.jpeg_quality` instead of compressing twice).
+        `speed_m_s` (along the heading) drives the motion blur of conditions with an exposure
+        time and the rolling shutter's stretch. With `compress=False` the condition's JPEG
+        round trip is left to the caller's own encoder (the live stream encodes at
+        `cond.jpeg_quality` instead of compressing twice).
         """
         if math.hypot(pose.roll_deg, pose.pitch_deg) > MAX_TILT_DEG:
             raise ScenarioError(f"tilt {math.hypot(pose.roll_deg, pose.pitch_deg):.0f}° exceeds {MAX_TILT_DEG:.0f}°: "
                               "the horizon would be in view")
         self._check_clearance(pose)
+        if cond.distortion or (cond.readout_s > 0 and speed_m_s != 0):
+            img = self._through_lens(pose, cond, speed_m_s)
+        else:
+            img = self._scene(pose, cond)
+        return self._post(img, pose, cond, frame_index, speed_m_s, compress)
+
+    def _scene(self, pose: Pose, cond: Condition) -> np.ndarray:
+        """The ideal pinhole image of the scene from `pose` (ground, stacks, labels, glare)."""
         visible, shadow_visible = self._visible(pose, cond)
         img = self._ground(pose, cond, shadow_visible)
         spec = self._spec_mask_buffer() if cond.glare_dn > 0 else None
@@ -205,7 +246,51 @@ class Renderer:
             self._draw_stack(img, pose, cond, k, spec)
         if spec is not None:
             self._glare(img, pose, cond, spec)
-        return self._post(img, pose, cond, frame_index, speed_m_s, compress)
+        return img
+
+    # ------------------------------------------------------- lens and shutter
+    def shutter_shift_px(self, pose: Pose, cond: Condition, speed_m_s: float) -> np.ndarray:
+        """(H,) how far up the ideal image each output row samples, in pixels, for the rolling shutter.
+
+        Row r is exposed at t_r = (r/H − ½)·readout_s from the frame's time, when the vehicle
+        was v·t_r further along its heading (image up); the ground point that row then saw
+        lies v·t_r·f/D pixels further up in the ideal image of the frame's time, D being the
+        depth of the scene's main plane (the median stack top, as for the glare). Exact for
+        points on that plane seen from a level camera; other heights move by their own depth.
+        """
+        h = self.camera.image_h_px
+        t_r = (np.arange(h) / h - 0.5) * cond.readout_s
+        depth_m = max(pose.alt_m - self._plane_z_m, 0.1)
+        return speed_m_s * t_r * self.camera.focal_px / depth_m
+
+    def _through_lens(self, pose: Pose, cond: Condition, speed_m_s: float) -> np.ndarray:
+        """The frame through the condition's lens and rolling shutter: one remap of the ideal
+        image, which is drawn with a margin wide enough for every pixel the remap reads."""
+        cam = self.camera
+        w, h = cam.image_w_px, cam.image_h_px
+        map_x, map_y, (x_lo, x_hi, y_lo, y_hi) = _lens_map(w, h, cam.focal_px, cond.distortion)
+        shift = (self.shutter_shift_px(pose, cond, speed_m_s) if cond.readout_s > 0 and speed_m_s != 0
+                 else np.zeros(h))
+        pad_x = _margin_px(max(0.0, -x_lo, x_hi - (w - 1)))
+        pad_y = _margin_px(max(0.0, -(y_lo - shift.max()), y_hi - shift.min() - (h - 1)))
+        ideal = self._through(pad_x, pad_y)._scene(pose, cond)
+        src_x = map_x + np.float32(pad_x)
+        src_y = map_y + (pad_y - shift).astype(np.float32)[:, None]
+        return cv2.remap(ideal, src_x, src_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def _through(self, pad_x: int, pad_y: int) -> Renderer:
+        """This renderer seen through a camera `pad_x`, `pad_y` px larger on each side, same focal
+        length and optical axis; it shares the scene's caches (textures, labels)."""
+        key = (pad_x, pad_y)
+        view = self._views.get(key)
+        if view is None:
+            cam = self.camera
+            view = copy.copy(self)
+            view.camera = replace(cam, image_w_px=cam.image_w_px + 2 * pad_x, image_h_px=cam.image_h_px + 2 * pad_y,
+                                  fx_px=cam.focal_px, fy_px=None, cx_px=None, cy_px=None, distortion=())
+            view._views = {}
+            self._views[key] = view
+        return view
 
     def _check_clearance(self, pose: Pose) -> None:
         """The camera must be above the ground and above every stack near its view."""
@@ -502,6 +587,37 @@ class Renderer:
                 raise RenderError("JPEG encoding failed")
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
         return img
+
+
+# OpenCV's default of a fixed 5 iterations leaves ~0.003 px at a 4K corner under k1 = −0.1;
+# iterate to 1e-6 px so the remap is the exact inverse of `cv2.projectPoints`.
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-6)
+_MARGIN_STEP_PX = 16  # margins rounded up to this, so a few padded cameras serve every frame
+
+
+def _margin_px(needed_px: float) -> int:
+    """A margin of at least `needed_px` + 2 px (the bilinear neighbours), rounded up to a step."""
+    if needed_px <= 0:
+        return 0
+    return int(math.ceil((needed_px + 2) / _MARGIN_STEP_PX) * _MARGIN_STEP_PX)
+
+
+@lru_cache(maxsize=4)
+def _lens_map(w: int, h: int, focal_px: float, distortion: tuple[float, ...]
+              ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float, float]]:
+    """For each pixel of a `w` × `h` frame through the lens, where it lies in the ideal pinhole
+    image (K = `intrinsics`): float32 maps (H, W) for `cv2.remap` and their (x min, x max,
+    y min, y max). Built once per camera and lens with `cv2.undistortPoints(..., P=K)`, the
+    inverse of `cv2.projectPoints`; without distortion the identity."""
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    if distortion:
+        k = np.array([[focal_px, 0.0, w / 2.0], [0.0, focal_px, h / 2.0], [0.0, 0.0, 1.0]])
+        pts = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64).reshape(-1, 1, 2)
+        ideal = cv2.undistortPoints(pts, k, np.array(distortion, np.float64), P=k, criteria=_UNDISTORT_CRITERIA)
+        xs = ideal[:, 0, 0].reshape(h, w).astype(np.float32)
+        ys = ideal[:, 0, 1].reshape(h, w).astype(np.float32)
+    bounds = (float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max()))
+    return xs, ys, bounds
 
 
 def _bgr(c: np.ndarray) -> tuple[float, float, float]:

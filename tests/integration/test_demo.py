@@ -93,6 +93,17 @@ def test_speed_factor_keeps_the_ground_under_a_third_of_the_footprint(speed_m_s,
     assert fps <= max(max_fps, required_fps(1.0, speed_m_s, footprint_m)) + 1e-9
 
 
+def test_px4_s_own_cpu_lowers_the_speed_factor_until_the_camera_keeps_up() -> None:
+    from sitl.demo import choose_speed_factor, required_fps
+
+    share = 0.15 / 1.6  # PX4 SIH's 0.15 cores per unit of F, of 80 % of 2 cores
+    f = choose_speed_factor(5.0, 4.32, 9.0, cap=5.0, vehicle_share_per_factor=share)
+    assert f < choose_speed_factor(5.0, 4.32, 9.0, cap=5.0)
+    # What is left of the budget beside PX4 at F still carries F's frame rate, and F + 0.1 does not.
+    assert required_fps(f, 5.0, 4.32) <= 9.0 * (1 - f * share) + 1e-9
+    assert required_fps(f + 0.1, 5.0, 4.32) > 9.0 * (1 - (f + 0.1) * share)
+
+
 def test_bench_presets_parse_and_bad_ones_are_refused() -> None:
     from sitl.cli_demo import parse_presets
     from sitl.errors import ScenarioError
@@ -118,7 +129,7 @@ def test_bench_paper_runs_a_preset_end_to_end_and_records_its_sampling(tmp_path:
     assert "## Table 2 — indoor" in text and "## Table 3" not in text
     row = json.loads((tmp_path / "work" / "indoor-5" / "row.json").read_text())
     assert row["frames_per_footprint"] == 3 and row["metrics"]["detected"] == 5
-    assert text.splitlines()[text.splitlines().index("## Table 2 — indoor") + 4].startswith("| 5 | 5 | 5 |")
+    assert text.splitlines()[text.splitlines().index("## Table 2 — indoor") + 4].startswith("| 5 | ideal | 5 | 5 |")
 
 
 def test_bench_rows_stored_before_the_sampling_option_read_as_three_frames(tmp_path: Path) -> None:
