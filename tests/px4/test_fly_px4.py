@@ -165,32 +165,15 @@ async def test_battery_draining_faster_returns_before_px4s_failsafe(px4_start, t
     assert record.arms() == len(sorties_started(outdir))
 
 
-async def test_sigkill_mid_sortie_then_restart_follows_px4_to_the_end(px4_start, tmp_path):
-    outdir, plan = plan_dir(tmp_path, 20.0, size_m=SMALL_M)  # one long sortie
-    lon, lat = plan.yard.dock_lonlat
-    px4 = px4_start(lat, lon, **sim_battery(plan))
-    with Recorder(px4) as rec:
-        proc = await start_fly(px4, outdir, px4.api_port)
-        await wait_for_event(outdir, _reached(1, 4), timeout_s=vehicle_timeout_s(900.0))
-        proc.kill()
-        await proc.wait()
-        # Nobody is watching now; PX4 flies on in its mission.
-        await asyncio.sleep(2.0)
-        last = rec.snapshot().modes[-1]
-        assert last.armed and last.custom_mode == AUTO_MISSION, last
-        result = await fly(px4, outdir)
-        record = rec.snapshot()
-    assert result.returncode == 0, result.stderr[-3000:]
-    resume = events(outdir, "resume")
-    assert len(resume) == 1 and resume[0]["sortie"] == 1 and resume[0]["mode"] == "mission"
-    assert resume[0]["mission_matches"]
-    assert_no_sortie_twice(outdir)
-    assert record.arms() == len(sorties_started(outdir))
-    assert covered(plan, record, outdir) >= 0.995
-
-
-async def test_ten_second_link_loss_mid_sortie(px4_start, tmp_path):
-    # One sortie long enough that PX4 is still in it when the 10 s (50 s of vehicle time) end.
+async def test_link_loss_then_sigkill_mid_sortie_px4_flies_on_and_the_executor_follows(
+        px4_start, tmp_path):
+    """One long sortie, two things a companion computer meets: 10 s without any MAVLink
+    between PX4 and the executor (a relay that drops everything), then a SIGKILL of
+    `yard-plan fly` and a restart. PX4 keeps flying its mission through both; the executor
+    picks the flight up after each and finishes it, with no extra take-off. (One flight for
+    both: PX4 flies in vehicle time, CI waits in wall time.)"""
+    # One sortie long enough that PX4 is still in it when the 10 s (50 s of vehicle time) end,
+    # and for a kill after that.
     outdir, plan = plan_dir(tmp_path, 20.0, size_m=SMALL_M)
     lon, lat = plan.yard.dock_lonlat
     px4 = px4_start(lat, lon, **sim_battery(plan))
@@ -203,7 +186,17 @@ async def test_ten_second_link_loss_mid_sortie(px4_start, tmp_path):
         await asyncio.sleep(10.0)
         relay.restore()
         restored_at = time.monotonic()
-        result = await finish(proc, vehicle_timeout_s(1500.0))
+        # The executor follows waypoints again, then dies without a word.
+        seen = max(e["seq"] for e in events(outdir, "item_reached"))
+        await wait_for_event(outdir, _reached(1, seen + 1), timeout_s=vehicle_timeout_s(300.0))
+        proc.kill()
+        await proc.wait()
+        followed_after_cut = [e for e in events(outdir, "item_reached") if e["t_unix"] > time.time() - (
+            time.monotonic() - restored_at)]
+        await asyncio.sleep(2.0)  # nobody is watching now; PX4 flies on in its mission
+        last = rec.snapshot().modes[-1]
+        assert last.armed and last.custom_mode == AUTO_MISSION, last
+        result = await fly(px4, outdir, port=client_port)
         record = rec.snapshot()
     assert result.returncode == 0, result.stderr[-3000:]
     assert relay.dropped > 100
@@ -214,12 +207,14 @@ async def test_ten_second_link_loss_mid_sortie(px4_start, tmp_path):
     modes = [m for m in record.modes if cut_at <= m.t_s <= restored_at]
     assert moved_m > 5.0 or any(m.custom_mode == AUTO_RTL for m in modes), moved_m
     assert all(m.armed for m in modes)
-    # The executor picked the flight up again and finished it.
-    later = [e for e in events(outdir, "item_reached") if e["t_unix"] > time.time() - (
-        time.monotonic() - restored_at)]
-    assert later, "no waypoint was followed after the link came back"
+    assert followed_after_cut, "no waypoint was followed after the link came back"
+    # The restart followed PX4's own mission to its end.
+    resume = events(outdir, "resume")
+    assert len(resume) == 1 and resume[0]["sortie"] == 1 and resume[0]["mode"] == "mission"
+    assert resume[0]["mission_matches"]
     assert load_state(outdir / "flight-state.json").finished
     assert_no_sortie_twice(outdir)
+    assert record.arms() == len(sorties_started(outdir))
     assert covered(plan, record, outdir) >= 0.995
 
 
