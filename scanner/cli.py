@@ -11,7 +11,6 @@ import argparse
 import json
 import logging
 import sys
-from pathlib import Path
 from typing import Sequence
 
 from scanner import cli_run
@@ -45,17 +44,10 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
                    help=f"camera horizontal field of view for georeferencing (default {DEFAULT_HFOV_DEG})")
     p.add_argument("--camera-width-px", type=int, default=3840, help="camera sensor width in px (default 3840)")
     p.add_argument("--camera-height-px", type=int, default=2160, help="camera sensor height in px (default 2160)")
-    add_calibration_option(p)
+    cli_run.add_calibration_option(p)
     p.add_argument("--decoder", choices=("zxing", "pyzbar"), default="zxing",
                    help="QR decoder backend (default zxing; pyzbar needs libzbar0)")
     p.add_argument("--no-rings", action="store_true", help="do not look for ring markers")
-
-
-def add_calibration_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--camera-calibration", type=Path, default=None, metavar="FILE",
-                   help="OpenCV calibration file (YAML/XML with camera_matrix, distortion_coefficients, "
-                        "image_width, image_height, as OpenCV's calibration sample writes it): measured points "
-                        "are undistorted before any geometry; overrides --hfov-deg and the camera size")
 
 
 def config_from_args(args: argparse.Namespace, thorough: bool = False) -> PipelineConfig:

@@ -88,10 +88,15 @@ def add_core_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--id-pattern", default=d.id_pattern, help=f"accepted product IDs (default {d.id_pattern})")
     p.add_argument("--hfov-deg", type=float, default=d.hfov_deg,
                    help=f"camera horizontal field of view (default {d.hfov_deg})")
+    add_calibration_option(p)
+
+
+def add_calibration_option(p: argparse.ArgumentParser) -> None:
+    """`--camera-calibration FILE`, the same on `detect`, `frames` and `run`."""
     p.add_argument("--camera-calibration", type=Path, default=None, metavar="FILE",
                    help="OpenCV calibration file (YAML/XML with camera_matrix, distortion_coefficients, "
                         "image_width, image_height, as OpenCV's calibration sample writes it): measured points "
-                        "are undistorted before any geometry; overrides --hfov-deg")
+                        "are undistorted before any geometry; overrides --hfov-deg and the camera size")
 
 
 def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:

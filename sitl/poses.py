@@ -16,6 +16,7 @@ GNSS and attitude errors (`sitl.pose_noise`).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Iterator, Sequence
@@ -119,11 +120,19 @@ class Timeline:
             raise ScenarioError("no track with two waypoints to fly")
         return cls(tuple(legs), float(speed_m_s))
 
-    def leg_index(self, sortie: int, waypoint: int) -> int:
+    @functools.cached_property
+    def _leg_of(self) -> dict[tuple[int, int], int]:
+        """(sortie, waypoint) → the index of the first leg flown towards it (looked up per frame)."""
+        index: dict[tuple[int, int], int] = {}
         for k, leg in enumerate(self.legs):
-            if leg.sortie == sortie and leg.waypoint == waypoint:
-                return k
-        raise ScenarioError(f"no leg towards waypoint {waypoint} in sortie {sortie}")
+            index.setdefault((leg.sortie, leg.waypoint), k)
+        return index
+
+    def leg_index(self, sortie: int, waypoint: int) -> int:
+        try:
+            return self._leg_of[(sortie, waypoint)]
+        except KeyError:
+            raise ScenarioError(f"no leg towards waypoint {waypoint} in sortie {sortie}") from None
 
     def at(self, t_s: float, leg: int | None = None) -> Pose:
         """The pose at flight time `t_s` (clamped to the flight); with `leg`, clamped to that leg.
