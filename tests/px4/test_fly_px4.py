@@ -92,8 +92,10 @@ async def test_sih_default_battery_every_sortie_covers_new_swaths(px4_start, tmp
     then stops draining. The executor returns early on such readings, as it must (on the
     5 Wh test pack PX4's return alone takes a quarter of it), but every sortie still sweeps
     new swaths and PX4's own failsafe never acts. A Ctrl-C in the second sortie lets it land
-    and stops the flight."""
-    outdir, plan = plan_dir(tmp_path, 5.0, size_m=SMALL_M)
+    and stops the flight. (On the 40 × 60 m yard the second sortie once swept only 4.9 m new:
+    its swaths are too short for this battery's early returns, so this test keeps the
+    80 × 60 m yard.)"""
+    outdir, plan = plan_dir(tmp_path, 5.0)
     lon, lat = plan.yard.dock_lonlat
     px4 = px4_start(lat, lon)
     with Recorder(px4) as rec:
