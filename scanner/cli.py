@@ -21,6 +21,7 @@ from scanner.graph import VERIFY_BELOW, TrustGraph
 from scanner.model import Detection, FrameResult
 from scanner.payload import DEFAULT_ID_PATTERN
 from scanner.pipeline import DEFAULT_NEIGHBOURS, Pipeline, PipelineConfig
+from scanner.rings import DETECTORS
 from yardcore.camera import DEFAULT_HFOV_DEG, CameraModel
 
 log = logging.getLogger("yard-scan")
@@ -48,6 +49,10 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--decoder", choices=("zxing", "pyzbar"), default="zxing",
                    help="QR decoder backend (default zxing; pyzbar needs libzbar0)")
     p.add_argument("--no-rings", action="store_true", help="do not look for ring markers")
+    p.add_argument("--ring-detector", choices=DETECTORS, default=None,
+                   help="where candidate rings come from: hough (the paper's HoughCircles about each tag), contours "
+                        "(round holes in dark strokes, once per frame), both (contours, then Hough where they find "
+                        "nothing); default: both for detect without --fast, contours otherwise")
 
 
 def config_from_args(args: argparse.Namespace, thorough: bool = False) -> PipelineConfig:
@@ -64,8 +69,8 @@ def config_from_args(args: argparse.Namespace, thorough: bool = False) -> Pipeli
             raise BadParameter(f"camera options: {exc}") from None
     return PipelineConfig(tau_px=args.tau_px, tau_m=args.tau_m, tag_size_m=args.tag_size_m,
                           id_pattern=args.id_pattern, neighbours_k=args.neighbours_k,
-                          decode=DecodeConfig(thorough=thorough), rings=RingConfig(enabled=not args.no_rings),
-                          camera=camera)
+                          decode=DecodeConfig(thorough=thorough), rings=RingConfig(enabled=not args.no_rings, detector=args.ring_detector or ("both" if thorough else "contours")),
+                          camera=camera, readout_s=args.readout_ms / 1000.0)
 
 
 def _detection_json(d: Detection) -> dict:

@@ -92,11 +92,15 @@ def add_core_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_calibration_option(p: argparse.ArgumentParser) -> None:
-    """`--camera-calibration FILE`, the same on `detect`, `frames` and `run`."""
+    """`--camera-calibration FILE` and `--readout-ms`, the same on `detect`, `frames` and `run`."""
     p.add_argument("--camera-calibration", type=Path, default=None, metavar="FILE",
                    help="OpenCV calibration file (YAML/XML with camera_matrix, distortion_coefficients, "
                         "image_width, image_height, as OpenCV's calibration sample writes it): measured points "
                         "are undistorted before any geometry; overrides --hfov-deg and the camera size")
+    p.add_argument("--readout-ms", type=float, default=0.0, metavar="MS",
+                   help="rolling shutter readout time, first row to last (default 0: a global shutter): each "
+                        "measured point is moved to where it lay at the frame's middle row, with the image motion "
+                        "measured between frames (needs frame times: a video, or frames with --fps)")
 
 
 def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:
@@ -122,7 +126,7 @@ def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:
                             flush_timeout_s=args.flush_timeout_s),
         core=CoreConfig(tag_size_m=args.tag_size_m, tag_height_m=args.tag_height_m, tau_px=args.tau_px,
                         tau_m=args.tau_m, id_pattern=args.id_pattern, hfov_deg=args.hfov_deg,
-                        calibration=calibration),
+                        calibration=calibration, readout_s=args.readout_ms / 1000.0),
         flight_log_path=args.flight_log,
     )
 

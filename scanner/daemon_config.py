@@ -134,6 +134,7 @@ class CoreConfig:
     # The calibrated camera (`scanner.calibration_io.read_calibration`): its matrix and lens
     # distortion replace `hfov_deg`, and measured points are undistorted. None: the pinhole.
     calibration: CameraModel | None = None
+    readout_s: float = 0.0  # rolling shutter readout, first row to last (0: a global shutter)
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.tag_height_m):
@@ -154,7 +155,7 @@ class CoreConfig:
         from scanner.pipeline import PipelineConfig
 
         return PipelineConfig(tau_px=self.tau_px, tau_m=self.tau_m, tag_size_m=self.tag_size_m,
-                              id_pattern=self.id_pattern, camera=self.camera())
+                              id_pattern=self.id_pattern, camera=self.camera(), readout_s=self.readout_s)
 
 
 @dataclass(frozen=True)

@@ -1,18 +1,25 @@
 """Per-frame pipeline (Algorithm 1, one iteration): frame + optional pose → `FrameResult`.
 
 grey once → decode (`decode.find_tags`) → validate payloads → sub-pixel tag corners →
-rings and Algorithm 2 (`rings.find_ring`) → with a calibrated camera, every measured point
-moved into the ideal pinhole image (`undistort`) → each tag's own plane from its apparent
-size (`georef.tag_plane_offsets_m`) → Algorithm 3 on neighbouring pairs, north-up when the
+rings around or beside each tag (`rings.frame_rings`) and Algorithm 2 across the frame
+(`rings.associate`, one ring per tag) → with a calibrated camera, every measured point moved
+into the ideal pinhole image (`undistort`), and with a rolling shutter to where it lay at the
+frame's time (`shutter`) → each tag's own plane from its apparent size
+(`georef.tag_plane_offsets_m`) → Algorithm 3 on neighbouring pairs, north-up when the
 heading is known, with metric offsets → georeference when the pose and camera allow.
 The frame is never copied beyond the grey conversion and two small copies (1/2 and 1/4
 scale, ~2.6 MB for 4K); every region is a view.
 
 A `Pipeline` keeps across frames: the smallest module size of the last frame with tags (it
-picks the decode scale), a running estimate of ring radius over tag side (ringed tags then
-take their apparent size from the ring), and the last frame's tags (`tracking`: a tag read
-there but not found now by the per-frame decode is looked for where the frame motion puts
-it).
+picks the decode scale), a running estimate of ring radius over tag side for rings printed
+around tags (those tags then take their apparent size from the ring), where each product's
+ring beside its tag lies relative to the tag (a frame that sees the tag but not that ring,
+say at the image edge, places the product there: Algorithm 2's "synthetic placeholder
+position", in place of the QR centre a third of a metre away), which products showed no
+ring in full view (they are not searched beside any more), the last frame's tags
+(`tracking`: a tag read there but not found now by the per-frame decode is looked for where
+the frame motion puts it), and for a rolling shutter the last frame's tag centres and image
+velocity.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from statistics import median
-from typing import Sequence
+from typing import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -53,29 +60,54 @@ from scanner.model import (
     Provenance,
     Rejected,
     RelationObservation,
+    Ring,
     Tag,
 )
 from scanner.payload import DEFAULT_ID_PATTERN, compile_id_pattern, escape_text, validate_payload
-from scanner.rings import RingConfig, find_ring
+from scanner.rings import (
+    RingConfig,
+    associate,
+    concentric,
+    frame_rings,
+    offset_position,
+    ring_may_be_out_of_view,
+    ring_offset_sides,
+)
+from scanner.shutter import deskew_px, image_velocity_px_s, row_times_s
 from scanner.tracking import Track, predicted_boxes
-from scanner.undistort import frame_camera, undistort_detections
+from scanner.undistort import frame_camera, remap_detections, undistort_detections, undistort_px
 from yardcore.camera import CameraModel
 from yardcore.geodesy import offset_to_latlon
 
 DEFAULT_NEIGHBOURS = 8
 RING_RATIO_GAIN = 0.05  # running-mean gain of the ring-radius/tag-side estimate
 RING_SIDE_TOLERANCE = 0.05  # a ring-derived side further than this from the measured one is ignored
+# How much further than the furthest ring seen beside its tag another product's unseen ring may lie.
+RING_REACH_MARGIN = 1.25
+# Sightings of a ring beside its tag before its offset stands for it: one false circle must
+# not move a product for the rest of the flight.
+MIN_RING_SIGHTINGS = 2
+# Sightings with the whole search area in view and no ring at all after which a product is
+# taken to have none beside its tag: the search beside it (~2–4 ms a tag) is not run again.
+NO_RING_SIGHTINGS = 3
+# The rolling-shutter correction measures the image velocity against a frame at most this
+# old, and reuses the last one measured for as long (for a frame whose tags the last frame
+# did not see): beyond it the vehicle may have turned.
+MAX_VELOCITY_AGE_S = 0.5
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
     """Everything that shapes one frame's processing.
 
-    `tag_size_m` is the physical edge of the QR symbol; it sets the metric scale. `tau_m`
+    `tag_size_m` is the physical edge of the QR symbol; it sets the metric scale, and with
+    it ring markers of the paper's metric size are looked for beside the tags. `tau_m`
     (needs `tag_size_m`) overrides `tau_px`. `neighbours_k` limits relations to each tag's
     k nearest tags in the frame (0 = all pairs). `camera` enables georeferencing; a camera
     with a calibration (`CameraModel.is_pinhole` False: distortion, principal point or fy/fx
-    of its own) also has every measured point undistorted before any geometry.
+    of its own) also has every measured point undistorted before any geometry. `readout_s`
+    is a rolling shutter's readout time (first row to last; 0: a global shutter): with frame
+    times, every measured point is moved to where it lay at the frame's time.
     """
 
     tau_px: float = DEFAULT_TAU_PX
@@ -86,8 +118,11 @@ class PipelineConfig:
     decode: DecodeConfig = field(default_factory=DecodeConfig)
     rings: RingConfig = field(default_factory=RingConfig)
     camera: CameraModel | None = None
+    readout_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.readout_s) and 0 <= self.readout_s < 1):
+            raise BadParameter(f"rolling shutter readout must be 0 to 1000 ms, got {self.readout_s * 1000:g} ms")
         if not self.tau_px > 0:
             raise BadParameter(f"tau_px must be positive, got {self.tau_px}")
         if self.tau_m is not None and not self.tau_m > 0:
@@ -166,17 +201,20 @@ def relate(detections: Sequence[Detection], heading_deg: float | None, tau_px: f
     return tuple(out)
 
 
-def apparent_sides(detections: Sequence[Detection], ring_per_side: float | None) -> np.ndarray:
-    """Each tag's apparent side in px: measured, or for a ringed tag `ring radius / ring_per_side`.
+def apparent_sides(detections: Sequence[Detection], ring_per_side: float | None,
+                   rings: RingConfig = RingConfig()) -> np.ndarray:
+    """Each tag's apparent side in px: measured, or for a tag with a ring around it
+    `ring radius / ring_per_side`.
 
     A refined ring radius is ~10× more precise than a measured tag side (0.1 % against
-    ~1–3 % under blur or compression); all rings of a yard share one size, so the ratio of
-    ring radius to tag side is one number, estimated from the data (`Pipeline`).
+    ~1–3 % under blur or compression); all rings printed around tags share one size, so the
+    ratio of ring radius to tag side is one number, estimated from the data (`Pipeline`).
+    A marker beside its tag has a size of its own (the paper's 7–15 cm), so it sets no side.
     """
     sides = []
     for d in detections:
         side = d.tag.side_px
-        if d.ring is not None and ring_per_side:
+        if d.ring is not None and ring_per_side and concentric(d.tag, d.ring, rings):
             from_ring = d.ring.radius_px / ring_per_side
             if abs(from_ring - side) < RING_SIDE_TOLERANCE * side:  # else: not this yard's ring size
                 side = from_ring
@@ -214,8 +252,17 @@ class Pipeline:
         self._policy = compile_id_pattern(self.config.id_pattern)
         self.module_px_hint: float | None = None
         self.ring_per_side: float | None = None  # running estimate of ring radius / tag side
+        # Per product, the mean offset of its ring beside the tag (tag sides, the symbol's
+        # axes) and the sightings it averages: a few dozen bytes per product of a yard.
+        self.ring_offsets: dict[str, tuple[float, float, int]] = {}
+        self.furthest_ring_sides = 0.0  # the largest of those offsets
+        self.ringless: dict[str, int] = {}  # per product, sightings in full view without a ring
         self.tracks: tuple[Track, ...] = ()  # the tags of the last frame (`tracking`)
         self._frame_cameras: dict[tuple[int, int], CameraModel] = {}
+        # The rolling-shutter correction's memory: the last frame's tag centres (pinhole image)
+        # with its time, and the last image velocity measured.
+        self._last_centres: tuple[float, dict[str, Point]] | None = None
+        self._last_velocity: tuple[float, Point] | None = None
 
     def process_frame(self, frame: object, pose: Pose | None = None, frame_index: int = 0,
                       t_s: float | None = None) -> FrameResult:
@@ -223,6 +270,8 @@ class Pipeline:
 
         `frame` is a uint8 BGR, BGRA or grey array. The smallest module size seen becomes
         the next frame's decode-scale hint (so small tags switch decoding to full resolution).
+        A tag whose position this frame cannot tell (`_placed`) is among the detections but
+        in no relation and no geodetic fix.
         """
         t0 = time.perf_counter()
         cfg = self.config
@@ -255,43 +304,50 @@ class Pipeline:
         pyramid = [(small, 2)] if small is not None and factor == 2 else []
         if quarter is not None:
             pyramid.append((quarter, 4))
+        measured = [_tag(code, gray) for code in accepted]
+        tags_in = [tag for tag, _ in measured]
+        found = frame_rings(gray, tags_in, cfg.rings, [self._beside_scale(t) for t in tags_in], pyramid,
+                            [self._expected_ring(t) for t in tags_in])
+        rings = associate(tags_in, found, cfg.rings.threshold_sides)
         detections = []
-        for code in accepted:
-            tag, exact = _tag(code, gray)
-            ring = find_ring(gray, tag, cfg.rings, pyramid)
+        for code, (tag, exact), ring in zip(accepted, measured, rings):
             if ring is None and not exact and cfg.decode.refine and code.pass_name.startswith("downscale"):
                 # The tag centre is the position and sub-pixel corners failed: decode again
                 # at full resolution for its corners.
                 again = refine_code(gray, self.decoder, code)
                 if again is not code:
                     tag, _ = _tag(again, gray)
-            detections.append(Detection(tag, ring, ring.center_px if ring else tag.center_px))
+            detections.append(Detection(tag, ring, self._position(tag, ring)))
         raw = detections
-        if cfg.camera is not None and not cfg.camera.is_pinhole:
-            # Geometry from here on is the ideal pinhole's; decoding and tracking keep the raw image.
-            detections = list(undistort_detections(raw, self._frame_camera(w, h)))
+        # Geometry from here on is the ideal pinhole's at the frame's time (lens and rolling
+        # shutter removed); decoding, tracking and the memory of rings beside tags keep the raw image.
+        detections = list(self._to_pinhole(raw, w, h, t_s))
         tags = [d.tag for d in detections]
         scale = cfg.tag_size_m / median(t.side_px for t in tags) if cfg.tag_size_m and tags else None
         tau_px = cfg.tau_m / scale if cfg.tau_m is not None and scale else cfg.tau_px
         heading = pose.heading_deg if pose is not None else None
         ground = None
-        ratios = [d.ring.radius_px / d.tag.side_px for d in detections if d.ring is not None]
+        ratios = [d.ring.radius_px / d.tag.side_px for d in detections
+                  if d.ring is not None and concentric(d.tag, d.ring, cfg.rings)]
         if ratios:
             frame_ratio = float(median(ratios))
             prior = self.ring_per_side
             self.ring_per_side = frame_ratio if prior is None else prior + RING_RATIO_GAIN * (frame_ratio - prior)
-        if cfg.tag_size_m and detections:
-            sides = apparent_sides(detections, self.ring_per_side)
-            ground = ground_positions(detections, w, h, cfg.tag_size_m, cfg.camera or CameraModel(), pose, sides)
-        relations = relate(detections, heading, tau_px, ground, cfg.neighbours_k, scale)
+        self._remember_ring_offsets(raw)
+        self._remember_ringless(raw, w, h)
+        placed = [d for d, r in zip(detections, raw) if self._placed(r, w, h)]
+        if cfg.tag_size_m and placed:
+            sides = apparent_sides(placed, self.ring_per_side, cfg.rings)
+            ground = ground_positions(placed, w, h, cfg.tag_size_m, cfg.camera or CameraModel(), pose, sides)
+        relations = relate(placed, heading, tau_px, ground, cfg.neighbours_k, scale)
         geo: tuple[GeoFix, ...] = ()
         if pose is not None and cfg.camera is not None and pose.geodetic:
             if ground is None:  # no tag size: the pose altitude sets the plane
-                fixes = [(d.id, georeference(d.position_px, w, h, pose, cfg.camera, None)) for d in detections]
+                fixes = [(d.id, georeference(d.position_px, w, h, pose, cfg.camera, None)) for d in placed]
             else:
                 assert pose.lat is not None and pose.lon is not None
                 fixes = [(d.id, offset_to_latlon(pose.lat, pose.lon, float(e), float(n)))
-                         for d, (e, n) in zip(detections, ground) if math.isfinite(e) and math.isfinite(n)]
+                         for d, (e, n) in zip(placed, ground) if math.isfinite(e) and math.isfinite(n)]
             geo = tuple(GeoFix(pid, ll[0], ll[1]) for pid, ll in fixes if ll is not None)
         prov = Provenance(frame_index, t_s, pose.sortie if pose else None, pose.waypoint if pose else None)
         result = FrameResult(prov, w, h, tuple(detections), tuple(rejected), relations,
@@ -304,6 +360,59 @@ class Pipeline:
         self.tracks = tuple(Track(d.id, d.tag.center_px, d.tag.side_px) for d in raw)
         return result
 
+    def _to_pinhole(self, raw: Sequence[Detection], width_px: int, height_px: int,
+                    t_s: float | None) -> tuple[Detection, ...]:
+        """`raw` moved into the ideal pinhole image (with a calibrated camera) and, with a
+        rolling shutter (`readout_s`) and a frame time, to where each point lay at the
+        frame's time (`scanner.shutter`), each tag by its own image velocity."""
+        cfg = self.config
+        lens = self._frame_camera(width_px, height_px) if cfg.camera is not None and not cfg.camera.is_pinhole else None
+
+        def lens_px(pts: np.ndarray) -> np.ndarray:
+            return undistort_px(pts, lens) if lens is not None else np.asarray(pts, np.float64).reshape(-1, 2)
+
+        velocities = self._image_velocities(raw, lens_px, t_s) if cfg.readout_s > 0 else {}
+        if not velocities:
+            return undistort_detections(raw, lens) if lens is not None else tuple(raw)
+        out = []
+        for d in raw:
+            v = velocities.get(d.id)
+            if v is None:
+                out.extend(undistort_detections([d], lens) if lens is not None else [d])
+                continue
+            out.extend(remap_detections([d], lambda pts, v=v: deskew_px(
+                lens_px(pts), row_times_s(pts[:, 1], height_px, cfg.readout_s), v)))
+        return tuple(out)
+
+    def _image_velocities(self, raw: Sequence[Detection], lens_px: Callable[[np.ndarray], np.ndarray],
+                          t_s: float | None) -> dict[str, Point]:
+        """Per product, the image velocity (px/s, pinhole image) its tag moved at since the
+        last frame with tags: its own displacement if that frame saw it, else the median of
+        this frame's shared tags, else the last median measured within `MAX_VELOCITY_AGE_S`."""
+        if t_s is None or not raw:
+            return {}
+        centres = lens_px(np.array([d.tag.center_px for d in raw], np.float64))
+        now = {d.id: (float(x), float(y)) for d, (x, y) in zip(raw, centres)}
+        own: dict[str, Point] = {}
+        common = None
+        if self._last_centres is not None and 0 < t_s - self._last_centres[0] <= MAX_VELOCITY_AGE_S:
+            t0, before = self._last_centres
+            common = image_velocity_px_s(before, t0, now, t_s)
+            if common is not None:
+                for k in now:
+                    if k in before:
+                        v = image_velocity_px_s({k: before[k]}, t0, {k: now[k]}, t_s)
+                        if v is not None:
+                            own[k] = v
+        if common is not None:
+            self._last_velocity = (t_s, common)
+        elif self._last_velocity is not None and 0 < t_s - self._last_velocity[0] <= MAX_VELOCITY_AGE_S:
+            common = self._last_velocity[1]
+        self._last_centres = (t_s, now)
+        if common is None:
+            return {}
+        return {k: own.get(k, common) for k in now}
+
     def _frame_camera(self, width_px: int, height_px: int) -> CameraModel:
         """The configured camera scaled to this frame size (cached; BadCalibration if it cannot be)."""
         key = (width_px, height_px)
@@ -311,6 +420,70 @@ class Pipeline:
             assert self.config.camera is not None
             self._frame_cameras[key] = frame_camera(self.config.camera, width_px, height_px)
         return self._frame_cameras[key]
+
+    def _beside_scale(self, tag: Tag) -> float | None:
+        """The tag size for the search beside `tag`, or None (no search) once the product has
+        shown no ring `NO_RING_SIGHTINGS` times with the whole search area in view."""
+        return None if self.ringless.get(tag.id, 0) >= NO_RING_SIGHTINGS else self.config.tag_size_m
+
+    def _remember_ringless(self, detections: Sequence[Detection], width_px: int, height_px: int) -> None:
+        """Count the sightings of each product without a ring where one beside its tag would
+        have been in view; a ring seen resets the count."""
+        if not self.config.tag_size_m:
+            return
+        rings = self.config.rings
+        for d in detections:
+            if d.ring is not None:
+                self.ringless.pop(d.id, None)
+            elif d.id not in self.ring_offsets and not ring_may_be_out_of_view(
+                    d.tag, width_px, height_px, rings.threshold_sides, rings, self.config.tag_size_m):
+                self.ringless[d.id] = self.ringless.get(d.id, 0) + 1
+
+    def _expected_ring(self, tag: Tag) -> Point | None:
+        """Where `tag`'s ring beside it lies if it is where earlier frames saw it, or None."""
+        known = self.ring_offsets.get(tag.id)
+        return offset_position(tag, known[:2]) if known and known[2] >= MIN_RING_SIGHTINGS else None
+
+    def _position(self, tag: Tag, ring: Ring | None) -> Point:
+        """Algorithm 2: the ring's centre; without one, where this product's ring beside its
+        tag was seen in earlier frames (`MIN_RING_SIGHTINGS` of them), relative to the tag;
+        else the tag's centre."""
+        if ring is not None:
+            return ring.center_px
+        return self._expected_ring(tag) or tag.center_px
+
+    def _placed(self, d: Detection, width_px: int, height_px: int) -> bool:
+        """Whether `d`'s position is known: not for a tag whose ring (in a yard that puts rings
+        beside tags) was never seen and may lie outside this frame. Its position would be the
+        tag's centre, a third of a metre from the product's, so it forms no relation and no
+        fix here (it still counts as seen). A yard's markers are stuck on alike, so an unseen
+        ring is looked for within `RING_REACH_MARGIN` times the furthest ring seen beside
+        its tag (at most Algorithm 2's threshold). In yards with rings only around tags (no
+        ring beside a tag seen `MIN_RING_SIGHTINGS` times yet) every position is known."""
+        if d.ring is not None or not self.furthest_ring_sides or not self.config.tag_size_m:
+            return True
+        known = self.ring_offsets.get(d.id)
+        if known is not None and known[2] >= MIN_RING_SIGHTINGS:
+            return True
+        if self.ringless.get(d.id, 0) >= NO_RING_SIGHTINGS:
+            return True  # a product without a ring: its tag's centre is its position
+        reach = min(self.config.rings.threshold_sides, RING_REACH_MARGIN * self.furthest_ring_sides)
+        return not ring_may_be_out_of_view(d.tag, width_px, height_px, reach, self.config.rings,
+                                           self.config.tag_size_m)
+
+    def _remember_ring_offsets(self, detections: Sequence[Detection]) -> None:
+        """Fold this frame's rings beside their tags into each product's mean ring offset."""
+        for d in detections:
+            if d.ring is None or concentric(d.tag, d.ring, self.config.rings):
+                continue
+            offset = ring_offset_sides(d.tag, d.ring)
+            if offset is None:
+                continue
+            u, v, n = self.ring_offsets.get(d.id, (0.0, 0.0, 0))
+            u, v = u + (offset[0] - u) / (n + 1), v + (offset[1] - v) / (n + 1)
+            self.ring_offsets[d.id] = (u, v, n + 1)
+            if n + 1 >= MIN_RING_SIGHTINGS:
+                self.furthest_ring_sides = max(self.furthest_ring_sides, math.hypot(u, v))
 
     def _tracked(self, gray: np.ndarray, codes: list[FoundCode], passes: list[str]) -> tuple[list[FoundCode], list[str]]:
         """`codes` plus the last frame's tags read again where the frame motion puts them."""

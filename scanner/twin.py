@@ -205,9 +205,11 @@ def derive(evidence: Mapping[str, Any], parameters: Mapping[str, Any], source: M
     relations = derive_relations(sorted(evidence["relations"],
                                         key=lambda r: (r["from"], r["to"], r["frame"], r["direction"])))
     frame = _frame_of(relations)
-    layout_frame = "image" if frame == "image" else "north-up"
     ids = [p["id"] for p in products_ev]
     geo_products = [p for p in products_ev if p.get("geo")]
+    # Geodetic fixes are north-up; with no relation at all there is no image frame to keep,
+    # and the fixes alone place every product (each its own component).
+    layout_frame = "image" if frame == "image" and (relations or not geo_products) else "north-up"
     origin = None
     anchors: list[GeoAnchor] = []
     if geo_products and layout_frame == "north-up":

@@ -14,7 +14,7 @@ from its circle.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import cv2
@@ -68,26 +68,38 @@ def _circle(centre: Point, radius_px: float) -> list[Point]:
 
 
 def undistort_detections(detections: Sequence[Detection], camera: CameraModel) -> tuple[Detection, ...]:
-    """The detections with their geometry moved into `camera`'s ideal pinhole image.
+    """The detections with their geometry moved into `camera`'s ideal pinhole image
+    (`remap_detections` with `undistort_px`)."""
+    if camera.is_pinhole:
+        return tuple(detections)
+    return remap_detections(detections, lambda pts: undistort_px(pts, camera))
 
-    A tag's centre and side are measured again from its undistorted finder centres
-    (`scanner.finders.geometry_from_finders`), else from its undistorted corners, with the
-    formulas they were measured with: a centre defined as a midpoint of two points must be
-    the midpoint of the undistorted points, not the undistorted midpoint (the lens bends the
-    diagonal between them, by ~0.7 px for a 90 px tag near a 640 px frame's edge under
-    k1 = −0.1). A ring's circle is sampled at `RING_SAMPLES` points and undistorted; its
-    centre and radius are their mean and mean distance. The product's position is the ring's
-    centre, else the tag's, as Algorithm 2 chose. All points of the frame go through OpenCV
-    in one call. `camera` must be scaled to the frame.
+
+def remap_detections(detections: Sequence[Detection], move: Callable[[np.ndarray], np.ndarray]
+                     ) -> tuple[Detection, ...]:
+    """The detections with every measured point moved by `move` ((N, 2) raw pixels → (N, 2)),
+    and the geometry measured from those points measured again.
+
+    A tag's centre and side are measured again from its moved finder centres
+    (`scanner.finders.geometry_from_finders`), else from its moved corners, with the formulas
+    they were measured with: a centre defined as a midpoint of two points must be the
+    midpoint of the moved points, not the moved midpoint (the lens bends the diagonal between
+    them, by ~0.7 px for a 90 px tag near a 640 px frame's edge under k1 = −0.1). A ring's
+    circle is sampled at `RING_SAMPLES` points and moved; its centre and radius are their
+    mean and mean distance. The product's position is the ring's centre, else the tag's, as
+    Algorithm 2 chose, else (a placeholder where the product's ring beside its tag was seen
+    before) that point moved. All points of the frame go through `move` in one call.
     """
-    if camera.is_pinhole or not detections:
+    if not detections:
         return tuple(detections)
     pts: list[Point] = []
     for d in detections:
         pts += [*d.tag.corners_px, *(d.tag.finders_px or ())]
         if d.ring is not None:
             pts += _circle(d.ring.center_px, d.ring.radius_px)
-    out = undistort_px(np.array(pts), camera)
+        elif d.position_px != d.tag.center_px:
+            pts.append(d.position_px)
+    out = move(np.array(pts, np.float64))
     result = []
     k = 0
     for d in detections:
@@ -109,5 +121,11 @@ def undistort_detections(detections: Sequence[Detection], camera: CameraModel) -
             k += RING_SAMPLES
             c = circle.mean(axis=0)
             ring = Ring(_point(c), float(np.hypot(*(circle - c).T).mean()))
-        result.append(replace(d, tag=tag, ring=ring, position_px=ring.center_px if ring is not None else centre))
+            position = ring.center_px
+        elif d.position_px != t.center_px:
+            position = _point(out[k])
+            k += 1
+        else:
+            position = centre
+        result.append(replace(d, tag=tag, ring=ring, position_px=position))
     return tuple(result)

@@ -3,7 +3,9 @@
 For every preset (indoor 5, 22, 30, 43, 90 products on ``missions/hall.geojson``, or on the demo
 yard with an indoor floor when the hall cannot hold them; outdoor 4, 12, 21, 67, 98 on
 ``missions/demo-yard.geojson``) it runs the real commands for ground truth and
-plan (``yard-sitl scenario --preset``, ``yard-plan plan``), then flies the plan offline: poses
+plan (``yard-sitl scenario --preset … --ring-placement beside``: the paper's ring markers, 10 cm
+in radius, stuck beside the tags, where they mark the products' positions; ``yard-plan plan``),
+then flies the plan offline: poses
 along every sortie at the planned speed (`sitl.poses.sample_poses`), `frames_per_footprint`
 frames per along-track footprint (default 10: 11.6 fps at the demo yard's 5 m/s and 4.3 m,
 well below a real camera's 30 fps, which gives ~26; the trust of a relation grows with the
@@ -50,6 +52,7 @@ OUTDOOR_YARD = Path("missions/demo-yard.geojson")
 RESULTS = Path("benchmarks/results/paper_tables.md")
 ROW_NAME = "row.json"
 DEFAULT_FRAMES_PER_FOOTPRINT = 10.0
+RING_PLACEMENT = "beside"  # the paper's setting: a 7–15 cm marker near the tag, its centre the position
 # The paper's Tables 2 and 3: products → (detected, accuracy %, trustability).
 PAPER = {
     "indoor": {5: (5, 100, 4.0), 22: (18, 94, 4.0), 30: (25, 94, 3.8), 43: (36, 94, 3.8), 90: (78, 94, 3.8)},
@@ -67,6 +70,7 @@ class Row:
     ms_per_frame: float
     frames_per_footprint: float = 3.0  # rows stored before the option existed used 3
     camera: str = "ideal"  # rows stored before the option existed used the ideal camera
+    ring_placement: str = "around"  # rows stored before the tables placed rings beside the tags
 
 
 def run_tool(argv: list[str], log_path: Path) -> None:
@@ -112,9 +116,11 @@ def fly_offline(workdir: Path, condition_name: str, seed: int, show_progress: bo
     renderer = Renderer(scenario, camera)
     cond = with_camera(condition(condition_name, seed), camera_preset)
     told = reported_poses(Timeline.of(flight.tracks, flight.speed_m_s), poses, cond.pose_error, seed)
-    config = PipelineConfig(tag_size_m=float(plan["tag"]["size_m"]), camera=lens_camera(camera, cond))
+    # The scanner is told what a calibration would tell it: the lens and the shutter's readout.
+    config = PipelineConfig(tag_size_m=float(plan["tag"]["size_m"]), camera=lens_camera(camera, cond),
+                            readout_s=cond.readout_s)
     pipeline, graph = Pipeline(config), TrustGraph()
-    tags_m = np.array([[p.x_m, p.y_m, p.height_m] for p in scenario.products], float)
+    tags_m = np.array([[*p.tag_xy_m, p.height_m] for p in scenario.products], float)
     margin_px = 0.2 * min(w_px, h_px)  # a tag partly inside the frame still counts as in view
     scan_s = 0.0
     scanned = 0
@@ -153,7 +159,8 @@ def run_preset(environment: str, products: int, out: Path, seed: int, show_progr
     for i, yard in enumerate(yards):  # the hall holds 34 stacks: larger indoor presets use the big yard
         try:
             run_tool(["yard-sitl", "scenario", str(yard), "--preset", f"{environment}-{products}",
-                      "--seed", str(seed), "-o", str(workdir / "scenario.json")], workdir / "scenario.log")
+                      "--ring-placement", RING_PLACEMENT, "--seed", str(seed), "-o", str(workdir / "scenario.json")],
+                     workdir / "scenario.log")
             break
         except DemoError:
             if i == len(yards) - 1:
@@ -164,7 +171,8 @@ def run_preset(environment: str, products: int, out: Path, seed: int, show_progr
     e = evaluate(twin, read_scenario(workdir / "scenario.json"), label=f"{environment}-{products} ({camera})")
     metrics = to_json(e)
     write_json_atomic(workdir / "eval.json", metrics)
-    row = Row(environment, products, metrics, frames, time.monotonic() - started, ms, frames_per_footprint, camera)
+    row = Row(environment, products, metrics, frames, time.monotonic() - started, ms, frames_per_footprint, camera,
+              RING_PLACEMENT)
     write_json_atomic(workdir / ROW_NAME, asdict(row))
     return row
 
@@ -231,13 +239,26 @@ def _sampling(rows: list[Row]) -> str:
     return "/".join(f"{v:g}" for v in sorted({r.frames_per_footprint for r in rows})) or "–"
 
 
+def placement_note(rows: list[Row]) -> str:
+    """Where the rows' ring markers were: beside the tags (as in the paper) or, for rows stored
+    before the tables placed them so, around the tags (those presets named)."""
+    around = [f"{r.environment}-{r.products}" for r in rows if r.ring_placement != "beside"]
+    text = ("Ring markers are the paper's: a 10 cm ring on a disc label of its own, "
+            "stuck beside the tag (`yard-sitl scenario --ring-placement beside`); the scanner associates each "
+            "tag with the nearest ring of 7–15 cm (Algorithm 2), and a product's true position is its ring's "
+            "centre.")
+    if around:
+        text += f" Rows stored from earlier runs with the rings printed around the tags: {', '.join(around)}."
+    return text
+
+
 def write_results(rows: list[Row], path: Path) -> str:
     text = ["# The paper's Tables 2 and 3, reproduced", "",
             f"Made by `{command_for(rows)}` (offline: scenario and plan by the real commands, the planned flight "
             f"rendered at 4K from the true poses, {_sampling(rows)} frames per along-track footprint, and scanned "
             "by the scanner core; see `sitl/bench_paper.py`). "
             "Indoor presets above 34 products do not fit `missions/hall.geojson` and use the demo yard "
-            "with an indoor floor.", "",
+            "with an indoor floor.", "", placement_note(rows), "",
             "Camera: `ideal` is a pinhole and the scanner is handed the exact pose; `realistic` adds barrel "
             "distortion (k1 −0.10, k2 0.02, calibration known to the scanner), a 30 ms rolling shutter, "
             "motion blur at 1/500 s, and hands the scanner the pose an autopilot without RTK would (GNSS "

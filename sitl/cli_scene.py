@@ -10,6 +10,7 @@ from pathlib import Path
 from sitl.conditions import PRESETS as CONDITIONS
 from sitl.errors import RenderError, ScenarioError
 from sitl.scenario import PRESETS as SCENARIO_PRESETS
+from sitl.scenario import RING_PLACEMENTS
 from yardcore.atomic_io import write_bytes_atomic
 from yardcore.camera import DEFAULT_HFOV_DEG, CameraModel
 
@@ -36,6 +37,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--environment", choices=("indoor", "outdoor"), help="ground texture (default: preset's or outdoor)")
     p.add_argument("--seed", type=int, default=0, help="placement seed (default 0)")
     p.add_argument("--ring-share", type=float, default=0.7, help="share of products with a ring (default 0.7)")
+    p.add_argument("--ring-placement", choices=RING_PLACEMENTS, default="around",
+                   help="rings printed around the tags (default), beside them (the paper's 10 cm marker on a disc "
+                        "of its own, which then marks the product's position), or mixed (each at random)")
     p.add_argument("--tag-size-m", type=float, default=0.20, help="QR symbol side in metres (default 0.20)")
     p.add_argument("--tag-modules", type=int, default=25, help="QR modules across (default 25 = version 2)")
     p.add_argument("-o", "--output", default="scenario.json", help="output path (default scenario.json)")
@@ -150,13 +154,16 @@ def run_scenario(args: argparse.Namespace) -> int:
         environment, n = "outdoor", args.products if args.products is not None else 30
     environment = args.environment or environment
     tag = TagSpec(args.tag_size_m, args.tag_modules)
-    spec = LayoutSpec(ring_share=args.ring_share, tag=tag, ring=RingSpec.for_tag(tag))
+    spec = LayoutSpec(ring_share=args.ring_share, tag=tag, ring=RingSpec.for_tag(tag),
+                      ring_placement=args.ring_placement)
     free_area, frame = load_free_area(args.yard)
     scenario = place_products(free_area, n, args.seed, spec, environment, args.preset)
     scenario = scenario.with_origin(frame.origin_lat, frame.origin_lon)
     out, geo = write_scenario(args.output, scenario)
     rings = sum(p.has_ring for p in scenario.products)
-    print(f"{len(scenario.products)} products ({rings} with rings, {environment}) -> {out}, {geo}")
+    beside = sum(p.ring_beside for p in scenario.products)
+    where = f"{beside} beside the tag, {rings - beside} around it" if beside else "around the tags"
+    print(f"{len(scenario.products)} products ({rings} with rings {where}, {environment}) -> {out}, {geo}")
     return 0
 
 

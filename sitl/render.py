@@ -15,8 +15,9 @@ Rendering (painter's algorithm, nearest last)
     1. ground: a tileable procedural texture warped at half resolution with one homography,
        cast shadows multiplied in, upscaled;
     2. per visible stack, farthest first: its visible side faces, the top face drawn as a
-       bundle of bars with straps, then its label warped with `cv2.warpPerspective` on a
-       small ROI at the stack's height (so the tag's perspective is exact);
+       bundle of bars with straps, then its label (and a ring marker beside it, if it has
+       one) warped with `cv2.warpPerspective` on a small ROI at the stack's height (so the
+       tag's perspective is exact);
     3. glare on a local ROI;
     4. with lens distortion or a rolling shutter, one remap of that ideal image (drawn with a
        margin wide enough for the remap's sources, `Renderer._through_lens`): each output
@@ -41,8 +42,17 @@ import numpy as np
 
 from sitl.conditions import PRESETS, Condition
 from sitl.errors import RenderError, ScenarioError
-from sitl.scenario import Product, Scenario, axis_unit, stack_corners_m, tag_corners_m
-from sitl.texture import TagImage, damage_label, ground_texture, label_side_m, make_label, occlude_label, tag_pyramid
+from sitl.scenario import Product, RingSpec, Scenario, axis_unit, ring_corners_m, stack_corners_m, tag_corners_m
+from sitl.texture import (
+    TagImage,
+    damage_label,
+    ground_texture,
+    label_side_m,
+    make_label,
+    make_marker,
+    occlude_label,
+    tag_pyramid,
+)
 from yardcore.camera import CameraModel
 
 MAX_TILT_DEG = 30.0
@@ -480,30 +490,48 @@ class Renderer:
         damaged = bool(rng.random() < cond.damage_share)
         return occluded, damaged
 
-    def _label(self, p: Product, cond: Condition) -> TagImage:
+    def _label(self, p: Product, cond: Condition, marker: bool = False) -> TagImage:
+        """The tag's label (with the ring printed around it, if so) or, with `marker`, the
+        label of the ring beside it; either covered and damaged as `cond` says."""
         occluded, damaged = self.label_state(p, cond)
-        key = (p.id, occluded and cond.occlusion_fraction, damaged and cond.damage_fraction, cond.seed)
+        key = (p.id, occluded and cond.occlusion_fraction, damaged and cond.damage_fraction, cond.seed, marker)
         if key not in self._labels:
-            ring = self.scenario.ring if p.has_ring else None
-            gray, alpha, side_m = make_label(p.id, self.scenario.tag, ring)
+            if marker:
+                gray, alpha, side_m = make_marker(self.scenario.beside_ring, self.scenario.tag)
+            else:
+                gray, alpha, side_m = make_label(p.id, self.scenario.tag, self._ring_around(p))
+            what = "marker" if marker else ""
             if occluded:
-                gray = occlude_label(gray, _stable_rng(p.id, cond.seed, "occ"), cond.occlusion_fraction)
+                gray = occlude_label(gray, _stable_rng(p.id, cond.seed, "occ" + what), cond.occlusion_fraction)
             if damaged:
-                gray = damage_label(gray, _stable_rng(p.id, cond.seed, "dmg"), cond.damage_fraction)
+                gray = damage_label(gray, _stable_rng(p.id, cond.seed, "dmg" + what), cond.damage_fraction)
             self._labels[key] = tag_pyramid(gray, alpha, side_m, gray.shape[1] * self.scenario.tag.module_m / side_m)
         return self._labels[key]
 
+    def _ring_around(self, p: Product) -> RingSpec | None:
+        """The ring printed on the tag's own label: the scenario's ring if it lies around the tag."""
+        return self.scenario.ring if p.has_ring and not p.ring_beside else None
+
     def label_corners_m(self, p: Product) -> np.ndarray:
-        """(4, 3) world corners of the product's printed label (top-left first, clockwise)."""
-        side = label_side_m(self.scenario.tag, self.scenario.ring if p.has_ring else None)
+        """(4, 3) world corners of the product's printed tag label (top-left first, clockwise);
+        a ring beside the tag is a label of its own, not included."""
+        side = label_side_m(self.scenario.tag, self._ring_around(p))
         xy = tag_corners_m(p, side)
         return np.column_stack([xy, np.full(4, p.height_m + LABEL_LIFT_M)])
 
     def _draw_label(self, img: np.ndarray, pose: Pose, cond: Condition, p: Product, light: float,
                     spec: np.ndarray | None) -> None:
         tag_img = self._label(p, cond)
+        self._warp_label(img, pose, tag_img, tag_corners_m(p, tag_img.side_m), p.height_m, light, spec)
+        if p.ring_beside:
+            marker = self._label(p, cond, marker=True)
+            self._warp_label(img, pose, marker, ring_corners_m(p, marker.side_m), p.height_m, light, spec)
+
+    def _warp_label(self, img: np.ndarray, pose: Pose, tag_img: TagImage, corners_xy_m: np.ndarray, height_m: float,
+                    light: float, spec: np.ndarray | None) -> None:
+        """Blend the label `tag_img`, its corners at `corners_xy_m` on the plane at `height_m`, into `img`."""
         cam = self.camera
-        corners_w = np.column_stack([tag_corners_m(p, tag_img.side_m), np.full(4, p.height_m + LABEL_LIFT_M)])
+        corners_w = np.column_stack([corners_xy_m, np.full(4, height_m + LABEL_LIFT_M)])
         dst, depth = project_points(cam, pose, corners_w)
         if (depth <= 0).any():
             return

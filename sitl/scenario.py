@@ -13,7 +13,13 @@ block from a random start, with `skip_share` of the slots left empty (forklift g
 
 Each product carries a QR tag on its top face (at the stack's height, at a random in-plane
 rotation, somewhere along the stack's long axis) and, on `ring_share` of the products, a
-ring marker printed around the tag. A product's true position is its tag's centre.
+ring marker. `ring_placement` says where: "around" (printed around the tag, concentric with
+it; the default), "beside" (the paper's marker, radius 7–15 cm, on its own white disc
+label next to the tag, in a random direction, not overlapping it) or "mixed" (each ringed
+product one or the other at random). A product's true position is the centre of its ring
+marker, since the marker is what marks the position: the tag's centre unless the ring is
+beside it. The placement draws come from a random stream of their own, so a yard with
+rings around its tags is the same as before placements existed.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from shapely.prepared import prep
 from sitl.errors import ScenarioError
 
 ENVIRONMENTS = ("indoor", "outdoor")
+RING_PLACEMENTS = ("around", "beside", "mixed")
 
 # The paper's Tables 2 and 3: product counts per test.
 PRESETS: dict[str, tuple[str, int]] = {
@@ -69,8 +76,9 @@ class TagSpec:
 
 @dataclass(frozen=True)
 class RingSpec:
-    """A black ring printed on a white disc label around the tag, concentric with it.
-    `radius_m` is the radius of the stroke's centre line, `width_m` its width."""
+    """A black ring printed on a white disc label: around the tag, concentric with it, or
+    on a label of its own beside the tag. `radius_m` is the radius of the stroke's centre
+    line, `width_m` its width."""
 
     radius_m: float = 0.18
     width_m: float = 0.02
@@ -83,6 +91,12 @@ class RingSpec:
     def for_tag(cls, tag: TagSpec) -> RingSpec:
         """The default ring scaled to a tag: radius 0.9 and width 0.1 of the symbol's side."""
         return cls(radius_m=round(0.9 * tag.size_m, 6), width_m=round(0.1 * tag.size_m, 6))
+
+    @classmethod
+    def beside(cls) -> RingSpec:
+        """The marker stuck beside a tag: radius 0.10 m, mid-way in the paper's 7–15 cm, and a
+        2 cm stroke (≥ 8 px at the planner's altitude even on the lowest stacks)."""
+        return cls(radius_m=0.10, width_m=0.02)
 
 
 @dataclass(frozen=True)
@@ -105,6 +119,9 @@ class LayoutSpec:
     ring_share: float = 0.7
     tag: TagSpec = field(default_factory=TagSpec)
     ring: RingSpec = field(default_factory=RingSpec)
+    ring_placement: str = "around"
+    beside_ring: RingSpec = field(default_factory=RingSpec.beside)
+    beside_gap_m: float = 0.03  # white space between the tag's label and the marker's disc
 
     def __post_init__(self) -> None:
         if self.stack_length_m <= 0 or self.stack_width_m <= 0:
@@ -123,6 +140,26 @@ class LayoutSpec:
         half_label = max(self.tag.label_m * math.sqrt(0.5), self.ring.label_radius_m)
         if 2 * half_label > self.stack_width_m:
             raise ScenarioError("the tag label does not fit on the stack's top face")
+        if self.ring_placement not in RING_PLACEMENTS:
+            raise ScenarioError(f"ring placement must be one of {RING_PLACEMENTS}, got {self.ring_placement!r}")
+        if self.ring_placement != "around":
+            if self.beside_gap_m < 0:
+                raise ScenarioError(f"the gap beside the tag must be ≥ 0, got {self.beside_gap_m}")
+            reach_m = self.beside_distance_m + self.beside_ring.label_radius_m
+            if 2 * reach_m > self.stack_width_m or self.tag_offset_m + reach_m > self.stack_length_m / 2:
+                raise ScenarioError(f"a {self.beside_ring.radius_m} m ring beside the {self.tag.size_m} m tag "
+                                    "does not fit on the stack's top face")
+
+    @property
+    def tag_offset_m(self) -> float:
+        """The largest distance of a tag from the middle of its stack, along the stack."""
+        return min(self.tag_offset_max_m, self.stack_length_m / 2 - 0.5)
+
+    @property
+    def beside_distance_m(self) -> float:
+        """Centre-to-centre distance of a ring beside its tag: the disc just clears the
+        square label whatever their rotations (its half-diagonal), plus `beside_gap_m`."""
+        return self.tag.label_m * math.sqrt(0.5) + self.beside_ring.label_radius_m + self.beside_gap_m
 
     @property
     def min_gap_m(self) -> float:
@@ -139,9 +176,11 @@ class LayoutSpec:
 class Product:
     """One stack of bars with its tag. Positions in the yard's local frame (metres).
 
-    `x_m, y_m` is the tag's centre (the product's true position); the tag lies on the top face
-    at `height_m`. `axis_deg` is the stack's long axis and `tag_rotation_deg` the direction of
-    the tag's top edge normal, both in degrees clockwise from north.
+    `x_m, y_m` is the product's true position: the centre of its ring marker, which is the
+    tag's centre unless the ring lies beside the tag (`ring_placement` "beside"); then the
+    tag's centre is `tag_x_m, tag_y_m`. Tag and ring lie on the top face at `height_m`.
+    `axis_deg` is the stack's long axis and `tag_rotation_deg` the direction of the tag's top
+    edge normal, both in degrees clockwise from north.
     """
 
     id: str
@@ -155,6 +194,26 @@ class Product:
     height_m: float
     tag_rotation_deg: float
     has_ring: bool
+    ring_placement: str = "around"  # "around" | "beside"; meaningful only with has_ring
+    tag_x_m: float | None = None  # None: the tag's centre is (x_m, y_m)
+    tag_y_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.ring_placement not in ("around", "beside"):
+            raise ScenarioError(f"{self.id}: a ring lies 'around' or 'beside' its tag, got {self.ring_placement!r}")
+        if (self.tag_x_m is None) != (self.tag_y_m is None):
+            raise ScenarioError(f"{self.id}: the tag's centre needs both tag_x_m and tag_y_m")
+
+    @property
+    def ring_beside(self) -> bool:
+        return self.has_ring and self.ring_placement == "beside"
+
+    @property
+    def tag_xy_m(self) -> tuple[float, float]:
+        """The centre of the tag's symbol."""
+        if self.tag_x_m is None or self.tag_y_m is None:
+            return self.x_m, self.y_m
+        return self.tag_x_m, self.tag_y_m
 
     def footprint(self) -> Polygon:
         return Polygon(stack_corners_m(self))
@@ -172,10 +231,20 @@ class Scenario:
     origin_lat: float = 0.0
     origin_lon: float = 0.0
     preset: str | None = None
+    ring_placement: str = "around"
+    beside_ring: RingSpec = field(default_factory=RingSpec.beside)
 
     def __post_init__(self) -> None:
         if self.environment not in ENVIRONMENTS:
             raise ScenarioError(f"environment must be one of {ENVIRONMENTS}, got {self.environment!r}")
+        if self.ring_placement not in RING_PLACEMENTS:
+            raise ScenarioError(f"ring placement must be one of {RING_PLACEMENTS}, got {self.ring_placement!r}")
+
+    def ring_of(self, p: Product) -> RingSpec | None:
+        """The ring product `p` carries: `ring` around its tag, `beside_ring` beside it, or None."""
+        if not p.has_ring:
+            return None
+        return self.beside_ring if p.ring_placement == "beside" else self.ring
 
     def by_id(self) -> dict[str, Product]:
         return {p.id: p for p in self.products}
@@ -203,10 +272,22 @@ def stack_corners_m(p: Product) -> np.ndarray:
 def tag_corners_m(p: Product, size_m: float) -> np.ndarray:
     """The (x, y) corners of a square of side `size_m` centred on the tag, in the order
     top-left, top-right, bottom-right, bottom-left of the printed label."""
-    ux, uy = axis_unit(p.tag_rotation_deg)  # the label's "up"
+    return square_corners_m(p.tag_xy_m, p.tag_rotation_deg, size_m)
+
+
+def ring_corners_m(p: Product, size_m: float) -> np.ndarray:
+    """`tag_corners_m` of a square of side `size_m` centred on the product's ring marker
+    (its true position), turned as the tag."""
+    return square_corners_m((p.x_m, p.y_m), p.tag_rotation_deg, size_m)
+
+
+def square_corners_m(centre_m: tuple[float, float], rotation_deg: float, size_m: float) -> np.ndarray:
+    """The (x, y) corners of a square of side `size_m` about `centre_m` whose "up" points to
+    `rotation_deg`: top-left, top-right, bottom-right, bottom-left."""
+    ux, uy = axis_unit(rotation_deg)  # the label's "up"
     rx, ry = uy, -ux  # the label's "right" (clockwise from up)
     h = size_m / 2
-    c = np.array([p.x_m, p.y_m])
+    c = np.array(centre_m, float)
     up, right = np.array([ux, uy]), np.array([rx, ry])
     return np.array([c + h * (up - right), c + h * (up + right), c + h * (right - up), c - h * (up + right)])
 
@@ -293,6 +374,7 @@ def place_products(free_area: BaseGeometry, n_products: int, seed: int,
     rng = np.random.default_rng(seed)
     chosen = fill_order(slots, n_products, spec.skip_share, rng)
     ids = product_ids(n_products, rng)
+    rings_rng = np.random.default_rng([seed, 0xB5])  # its own stream: "around" yards stay as they were
     products = []
     for pid, k in zip(ids, chosen):
         sx, sy, axis = slots[k][:3]
@@ -301,7 +383,7 @@ def place_products(free_area: BaseGeometry, n_products: int, seed: int,
         axis = (axis + rng.uniform(-spec.yaw_jitter_deg, spec.yaw_jitter_deg)) % 360.0
         ux, uy = axis_unit(axis)
         offset = rng.uniform(-1, 1) * min(spec.tag_offset_max_m, spec.stack_length_m / 2 - 0.5)
-        products.append(Product(
+        product = Product(
             id=pid,
             x_m=float(sx + offset * ux),
             y_m=float(sy + offset * uy),
@@ -313,9 +395,27 @@ def place_products(free_area: BaseGeometry, n_products: int, seed: int,
             height_m=float(rng.uniform(spec.min_height_m, spec.max_height_m)),
             tag_rotation_deg=float(rng.uniform(0.0, 360.0)),
             has_ring=bool(rng.random() < spec.ring_share),
-        ))
+        )
+        products.append(placed_ring(product, spec, rings_rng))
     return Scenario(products=tuple(products), environment=environment, seed=seed, tag=spec.tag,
-                    ring=spec.ring, preset=preset)
+                    ring=spec.ring, preset=preset, ring_placement=spec.ring_placement, beside_ring=spec.beside_ring)
+
+
+def placed_ring(p: Product, spec: LayoutSpec, rng: np.random.Generator) -> Product:
+    """`p` (its tag placed, its position the tag's centre) with its ring placed as
+    `spec.ring_placement` says: beside the tag, `spec.beside_distance_m` away in a random
+    direction (where it marks the product's position), or around it (unchanged).
+
+    Two draws per product whatever the placement, so the products of a "mixed" yard get the
+    same directions as in a "beside" one.
+    """
+    beside_draw, bearing_deg = float(rng.random()), float(rng.uniform(0.0, 360.0))
+    beside = spec.ring_placement == "beside" or (spec.ring_placement == "mixed" and beside_draw < 0.5)
+    if not (p.has_ring and beside):
+        return p
+    ex, ny = axis_unit(bearing_deg)
+    d = spec.beside_distance_m
+    return replace(p, x_m=p.x_m + d * ex, y_m=p.y_m + d * ny, ring_placement="beside", tag_x_m=p.x_m, tag_y_m=p.y_m)
 
 
 def preset_counts(name: str) -> tuple[str, int]:

@@ -3,7 +3,9 @@
 `scenario.json` follows `sitl/scenario.schema.json` (schema id ``yardscan.scenario/1``, package data).
 Every product carries both its local position (`x_m`, `y_m` in the frame centred on
 `frame_origin`, the same azimuthal equidistant frame as the planner's) and its WGS84
-`lat`/`lon`. Files are written atomically.
+`lat`/`lon`: its true position, the centre of its ring marker (the tag's centre unless the
+ring lies beside the tag; the tag's own centre is `tag.x_m`, `tag.y_m`). Files are written
+atomically. Files written before ring placements existed read as rings around the tags.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 from shapely.geometry.base import BaseGeometry
 
 from sitl.errors import ScenarioError
-from sitl.scenario import ENVIRONMENTS, Product, RingSpec, Scenario, TagSpec
+from sitl.scenario import ENVIRONMENTS, RING_PLACEMENTS, Product, RingSpec, Scenario, TagSpec
 from yardcore.atomic_io import read_json, write_json_atomic
 from yardcore.geodesy import LocalFrame
 
@@ -54,6 +56,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     products = []
     for p in scenario.products:
         lon, lat = frame.to_wgs84(p.x_m, p.y_m)
+        tag_x, tag_y = p.tag_xy_m
+        ring = scenario.ring_of(p)
         products.append({
             "id": p.id,
             "lat": round(float(lat), 9),
@@ -64,8 +68,11 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
                 "x_m": round(p.stack_x_m, 5), "y_m": round(p.stack_y_m, 5), "axis_deg": round(p.axis_deg, 4),
                 "length_m": p.length_m, "width_m": p.width_m, "height_m": round(p.height_m, 4),
             },
-            "tag": {"payload": p.id, "rotation_deg": round(p.tag_rotation_deg, 4), "z_m": round(p.height_m, 4)},
-            "ring": ({"radius_m": scenario.ring.radius_m, "width_m": scenario.ring.width_m} if p.has_ring else None),
+            "tag": {"payload": p.id, "rotation_deg": round(p.tag_rotation_deg, 4), "z_m": round(p.height_m, 4),
+                    "x_m": round(tag_x, 5), "y_m": round(tag_y, 5)},
+            "ring": (None if ring is None else
+                     {"radius_m": ring.radius_m, "width_m": ring.width_m, "placement": p.ring_placement,
+                      "x_m": round(p.x_m, 5), "y_m": round(p.y_m, 5)}),
         })
     return {
         "schema": SCHEMA_ID,
@@ -75,10 +82,15 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "frame_origin": {"lat": scenario.origin_lat, "lon": scenario.origin_lon},
         "tag": {"size_m": scenario.tag.size_m, "modules": scenario.tag.modules,
                 "quiet_zone_modules": scenario.tag.quiet_zone_modules, "version": scenario.tag.version},
-        "ring": {"radius_m": scenario.ring.radius_m, "width_m": scenario.ring.width_m,
-                 "label_radius_m": round(scenario.ring.label_radius_m, 6)},
+        "ring": _ring_dict(scenario.ring),
+        "ring_placement": scenario.ring_placement,
+        "beside_ring": _ring_dict(scenario.beside_ring),
         "products": products,
     }
+
+
+def _ring_dict(ring: RingSpec) -> dict[str, Any]:
+    return {"radius_m": ring.radius_m, "width_m": ring.width_m, "label_radius_m": round(ring.label_radius_m, 6)}
 
 
 def products_geojson(scenario: Scenario) -> dict[str, Any]:
@@ -89,7 +101,8 @@ def products_geojson(scenario: Scenario) -> dict[str, Any]:
         features.append({
             "type": "Feature",
             "geometry": {"type": "Point", "coordinates": [round(float(lon), 9), round(float(lat), 9)]},
-            "properties": {"id": p.id, "height_m": round(p.height_m, 4), "ring": p.has_ring},
+            "properties": {"id": p.id, "height_m": round(p.height_m, 4), "ring": p.has_ring,
+                           "ring_placement": p.ring_placement if p.has_ring else None},
         })
     return {"type": "FeatureCollection", "features": features}
 
@@ -138,6 +151,14 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
     tag_spec = TagSpec(_num(tag, "size_m", f"{where}: tag", True), modules,
                        int(tag.get("quiet_zone_modules", 2)))
     ring_spec = RingSpec(_num(ring, "radius_m", f"{where}: ring", True), _num(ring, "width_m", f"{where}: ring", True))
+    placement = d.get("ring_placement", "around")
+    if placement not in RING_PLACEMENTS:
+        raise ScenarioError(f"{where}: 'ring_placement' must be one of {RING_PLACEMENTS}, got {placement!r}")
+    beside = d.get("beside_ring", {})
+    if not isinstance(beside, dict):
+        raise ScenarioError(f"{where}: 'beside_ring' must be an object")
+    beside_spec = (RingSpec(_num(beside, "radius_m", f"{where}: beside_ring", True),
+                            _num(beside, "width_m", f"{where}: beside_ring", True)) if beside else RingSpec.beside())
     raw = d.get("products")
     if not isinstance(raw, list):
         raise ScenarioError(f"{where}: 'products' must be a list")
@@ -149,20 +170,35 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
         if q["id"] in seen:
             raise ScenarioError(f"{w}: duplicate id {q['id']!r}")
         seen.add(q["id"])
-        stack, tq = q.get("stack"), q.get("tag")
+        stack, tq, rq = q.get("stack"), q.get("tag"), q.get("ring")
         if not isinstance(stack, dict) or not isinstance(tq, dict):
             raise ScenarioError(f"{w}: 'stack' and 'tag' must be objects")
+        if rq is not None and not isinstance(rq, dict):
+            raise ScenarioError(f"{w}: 'ring' must be an object or null")
+        ring_at = (rq or {}).get("placement", "around")
+        if ring_at not in ("around", "beside"):
+            raise ScenarioError(f"{w}.ring: 'placement' must be 'around' or 'beside', got {ring_at!r}")
+        x_m, y_m = _num(q, "x_m", w), _num(q, "y_m", w)
+        # The tag's own centre: written since rings could lie beside tags; before, the position.
+        tag_x = _num(tq, "x_m", f"{w}.tag") if "x_m" in tq else x_m
+        tag_y = _num(tq, "y_m", f"{w}.tag") if "y_m" in tq else y_m
+        at_position = (tag_x, tag_y) == (x_m, y_m)
+        if ring_at == "beside" and at_position:
+            raise ScenarioError(f"{w}: a ring beside its tag needs the tag's own centre (tag 'x_m', 'y_m')")
         products.append(Product(
-            id=q["id"], x_m=_num(q, "x_m", w), y_m=_num(q, "y_m", w),
+            id=q["id"], x_m=x_m, y_m=y_m,
             stack_x_m=_num(stack, "x_m", f"{w}.stack"), stack_y_m=_num(stack, "y_m", f"{w}.stack"),
             axis_deg=_num(stack, "axis_deg", f"{w}.stack"),
             length_m=_num(stack, "length_m", f"{w}.stack", True), width_m=_num(stack, "width_m", f"{w}.stack", True),
             height_m=_num(stack, "height_m", f"{w}.stack", True),
-            tag_rotation_deg=_num(tq, "rotation_deg", f"{w}.tag"), has_ring=q.get("ring") is not None,
+            tag_rotation_deg=_num(tq, "rotation_deg", f"{w}.tag"), has_ring=rq is not None,
+            ring_placement=ring_at,
+            tag_x_m=None if at_position else tag_x, tag_y_m=None if at_position else tag_y,
         ))
     seed = d.get("seed", 0)
     return Scenario(products=tuple(products), environment=env, seed=int(seed) if isinstance(seed, int) else 0,
-                    tag=tag_spec, ring=ring_spec, origin_lat=lat0, origin_lon=lon0, preset=d.get("preset"))
+                    tag=tag_spec, ring=ring_spec, origin_lat=lat0, origin_lon=lon0, preset=d.get("preset"),
+                    ring_placement=placement, beside_ring=beside_spec)
 
 
 def read_scenario(path: str | os.PathLike[str]) -> Scenario:

@@ -5,8 +5,9 @@ wrap-around, joints at a divisor of the tile), so the renderer tiles them with
 `cv2.BORDER_WRAP`. Each tile comes as a mip pyramid so that a high camera does not alias.
 
 Tag labels are grayscale images with an alpha channel: a white square label with the QR
-symbol (made by `segno`, version fixed by the module count) or, for products with a ring,
-a white disc with a black ring printed around the symbol.
+symbol (made by `segno`, version fixed by the module count) or, for products with a ring
+around the tag, a white disc with a black ring printed around the symbol. A ring beside
+the tag is a label of its own (`make_marker`): a white disc with the black ring.
 """
 
 from __future__ import annotations
@@ -157,6 +158,22 @@ def make_label(payload: str, tag: TagSpec, ring: RingSpec | None,
         cv2.circle(gray, centre, int(round(ring.radius_m * px_m * 2**shift)), INK_BLACK,
                    max(1, int(round(ring.width_m * px_m))), cv2.LINE_AA, shift)
     return gray, alpha, side_m
+
+
+def make_marker(ring: RingSpec, tag: TagSpec, px_per_module: int = TAG_PX_PER_MODULE
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(gray, alpha, side_m) of a ring marker on its own white disc label, printed at the
+    tags' resolution (`px_per_module` per module of `tag`) so one pyramid level serves both."""
+    px_m = px_per_module / tag.module_m
+    side_px = int(round(2 * ring.label_radius_m * px_m))
+    gray = np.full((side_px, side_px), PAPER_WHITE, np.uint8)
+    alpha = np.zeros((side_px, side_px), np.uint8)
+    shift = 4
+    c = int(round((side_px - 1) / 2.0 * 2**shift))
+    cv2.circle(alpha, (c, c), int(round(side_px / 2 * 2**shift)), 255, -1, cv2.LINE_AA, shift)
+    cv2.circle(gray, (c, c), int(round(ring.radius_m * px_m * 2**shift)), INK_BLACK,
+               max(1, int(round(ring.width_m * px_m))), cv2.LINE_AA, shift)
+    return gray, alpha, side_px / px_m
 
 
 def tag_pyramid(gray: np.ndarray, alpha: np.ndarray, side_m: float, px_per_module: float) -> TagImage:

@@ -91,11 +91,31 @@ def test_detect_rejects_by_id_pattern(capsys, images) -> None:
     (["detect", "--tau-px", "-1", "x.png"], "tau_px"),
     (["detect", "--hfov-deg", "500", "x.png"], "hfov_deg"),
     (["frames", "/nonexistent/folder", "--out", "t.json"], "no such file or folder"),
+    (["detect", "--readout-ms", "5000", "x.png"], "rolling shutter readout"),
 ])
 def test_bad_options_give_one_line_and_exit_2(capsys, argv, match) -> None:
     rc, _, err = _run(capsys, argv)
     assert rc == 2
     assert err.startswith("yard-scan: error:") and match in err and err.count("\n") == 1
+
+
+# (options, the ring detector and readout they give): the offline `detect` tries Hough where
+# the contours find nothing; the real-time paths take the contours alone.
+RING_OPTIONS = [
+    (["detect", "x.png"], "both", 0.0),
+    (["detect", "--fast", "x.png"], "contours", 0.0),
+    (["detect", "--ring-detector", "hough", "x.png"], "hough", 0.0),
+    (["frames", "folder", "--out", "t.json", "--readout-ms", "25"], "contours", 0.025),
+]
+
+
+@pytest.mark.parametrize("argv, detector, readout_s", RING_OPTIONS)
+def test_ring_detector_and_readout_options_reach_the_pipeline(argv, detector, readout_s) -> None:
+    from scanner.cli import build_parser, config_from_args
+
+    args = build_parser().parse_args(argv)
+    config = config_from_args(args, thorough=argv[0] == "detect" and "--fast" not in argv)
+    assert config.rings.detector == detector and config.readout_s == readout_s
 
 
 def _write_sweep(folder: Path) -> tuple[list, Path]:

@@ -92,6 +92,18 @@ def test_ring_radius_sets_the_apparent_side() -> None:
     assert apparent_sides(dets, None).tolist() == [100.0, 100.0, 100.0]
 
 
+def test_a_ring_beside_its_tag_sets_no_apparent_side() -> None:
+    """Only rings printed around tags share one radius/side ratio; a marker beside a tag has a
+    size of its own, so even a radius that would fit the ratio leaves the measured side."""
+    from scanner.model import Detection, Ring, Tag
+    from scanner.pipeline import apparent_sides
+
+    tag = Tag("A", ((0, 0),) * 4, (0.0, 0.0), 100.0, 100.0 / 21)
+    around = Detection(tag, Ring((2.0, -1.0), 95.0), (2.0, -1.0))
+    beside = Detection(tag, Ring((160.0, 0.0), 95.0), (160.0, 0.0))
+    assert apparent_sides([around, beside], 0.93).tolist() == pytest.approx([95.0 / 0.93, 100.0])
+
+
 def test_ring_ratio_is_estimated_from_the_frames(scene) -> None:
     img, drawn = scene
     p = Pipeline(PipelineConfig(tag_size_m=0.2))

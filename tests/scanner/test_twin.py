@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import replace
 
 import pytest
 
@@ -59,6 +60,22 @@ def test_twin_matches_schema_and_truth(scene) -> None:
         assert p["flag"] == "ok" and p["trust"] > 3.0
     for r in twin["relations"]:
         assert r["reciprocal"] and r["frame"] == "north-up" and r["waypoints"]
+
+
+def test_products_no_frame_relates_are_still_placed_by_their_fixes(scene) -> None:
+    """Stacks too far apart to share a frame give no relation at all: each product is then a
+    component of its own, and its geodetic fixes alone place it (not just the anchor)."""
+    drawn, results = scene
+    twin = _twin([replace(r, relations=()) for r in results])
+    validate_twin(twin)
+    assert twin["relations"] == [] and twin["layout"]["components"] == len(drawn)
+    truth = {d.payload: d.center_px for d in drawn}
+    ax, ay = truth[twin["layout"]["anchor_id"]]
+    for p in twin["products"]:
+        pos, (tx, ty) = p["position"], truth[p["id"]]
+        assert math.dist((pos["x_m"], pos["y_m"]), ((tx - ax) * M_PER_PX, -(ty - ay) * M_PER_PX)) < 0.02, p["id"]
+        e, n = latlon_to_offset(47.0, 8.0, pos["lat"], pos["lon"])
+        assert math.dist((e, n), (tx * M_PER_PX, -ty * M_PER_PX)) < 0.02
 
 
 def test_relations_follow_the_ground_truth_north_up(scene) -> None:

@@ -158,3 +158,21 @@ def test_relations_are_judged_under_the_tau_the_scanner_applied(scenario) -> Non
     assert (e.relations_judged, e.relations_correct) == (1, 1)
     forced = evaluate(twin, scenario, tau_m=abs(dy) * 0.5)  # an explicit τ overrides the relation's
     assert (forced.relations_judged, forced.relations_correct) == (1, 0)
+
+
+def test_with_rings_beside_the_tags_the_truth_is_the_ring_centre() -> None:
+    """The marker marks the product: a twin at the ring centres scores 100 %, one at the tag
+    centres (a third of a metre away, the scanner without Algorithm 2's markers) fails."""
+    from dataclasses import replace
+
+    from sitl.scenario import LayoutSpec
+
+    beside = place_products(box(0, 0, 80, 50), 40, 9, LayoutSpec(ring_placement="beside", ring_share=1.0),
+                            environment="outdoor").with_origin(51.43, 6.76)
+    at_rings = evaluate(truth_twin(beside), beside)
+    assert at_rings.accuracy_pct == 100.0 and at_rings.abs_within_margin_pct == 100.0
+    at_tags = replace(beside, products=tuple(replace(p, x_m=p.tag_xy_m[0], y_m=p.tag_xy_m[1], tag_x_m=None,
+                                                     tag_y_m=None) for p in beside.products))
+    e = evaluate(truth_twin(at_tags), beside)
+    assert e.abs_within_margin_pct == 0.0 and e.abs_median_error_cm > 25.0
+    assert e.accuracy_pct < 20.0

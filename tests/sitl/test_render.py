@@ -143,3 +143,32 @@ def test_low_flight_is_fine_away_from_the_stacks(scenario) -> None:
     assert r.render(Pose(-200.0, -200.0, 1.0, 0.0)).shape == (1080, 1920, 3)  # climbing over the dock
     with pytest.raises(ScenarioError, match="minimum"):
         r.render(Pose(-200.0, -200.0, 0.0, 0.0))
+
+
+def test_a_frame_with_rings_beside_the_tags_puts_the_products_at_the_ring_centres() -> None:
+    """The scanner reads the rendered markers beside their tags (Algorithm 2): every product
+    whose ring is in view sits at the ring's true centre, not at its tag's."""
+    from scanner.pipeline import Pipeline, PipelineConfig
+    from sitl.scenario import LayoutSpec
+
+    scenario = place_products(box(0, 0, 60, 30), 30, 11, LayoutSpec(ring_placement="beside", ring_share=1.0),
+                              environment="indoor")
+    r = Renderer(scenario, CAM_4K)
+    alt = readable_altitude_m(CAM_4K, 0.20, 25, 1.5)
+    by_id = scenario.by_id()
+    pipeline = Pipeline(PipelineConfig(tag_size_m=0.20, camera=CAM_4K))
+    checked = 0
+    for p in scenario.products[:3]:
+        pose = Pose(p.stack_x_m + 0.3, p.stack_y_m - 0.2, alt, 25.0)
+        for d in pipeline.process_frame(r.render(pose)).detections:
+            q = by_id[d.id]
+            ring_uv = project_points(CAM_4K, pose, np.array([[q.x_m, q.y_m, q.height_m]]))[0][0]
+            tag_uv = project_points(CAM_4K, pose, np.array([[*q.tag_xy_m, q.height_m]]))[0][0]
+            margin = 0.2 * CAM_4K.focal_px / (alt - q.height_m)  # the marker's disc well inside
+            if not (margin < ring_uv[0] < CAM_4K.image_w_px - margin and margin < ring_uv[1] < CAM_4K.image_h_px - margin):
+                continue
+            assert d.ring is not None, d.id
+            assert np.linalg.norm(np.array(d.position_px) - ring_uv) < 1.5, (d.id, d.position_px, ring_uv)
+            assert np.linalg.norm(tag_uv - ring_uv) > 1.5 * d.tag.side_px  # the position left the tag
+            checked += 1
+    assert checked >= 4

@@ -13,11 +13,11 @@ import pytest
 import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from shapely.geometry import Polygon, box
+from shapely.geometry import Point, Polygon, box
 
 from sitl.cli import main
 from sitl.errors import ScenarioError
-from sitl.scenario import PRESETS, LayoutSpec, place_products, preset_counts, tag_corners_m
+from sitl.scenario import PRESETS, LayoutSpec, RingSpec, place_products, preset_counts, tag_corners_m
 from sitl.scenario_io import load_schema, read_scenario, scenario_from_dict, scenario_to_dict, write_scenario
 from sitl.texture import label_side_m
 
@@ -149,3 +149,105 @@ def test_cli_scenario(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("yard-sitl: error:")
     assert main(["scenario", str(DEMO_YARD), "--products", "5000", "-o", str(tmp_path / "x.json")]) == 2
+
+
+def test_rings_beside_the_tags_lie_next_to_them_on_the_top_face_and_mark_the_position() -> None:
+    area = box(0, 0, 80, 50)
+    around = place_products(area, 25, 4)
+    spec = LayoutSpec(ring_placement="beside")
+    beside = place_products(area, 25, 4, spec)
+    assert around == place_products(area, 25, 4, LayoutSpec(ring_placement="around"))
+    assert around.ring_placement == "around" and beside.ring_placement == "beside"
+    assert beside.beside_ring == RingSpec(0.10, 0.02)
+    assert 0 < sum(p.has_ring for p in beside.products) < 25
+    for a, b in zip(around.products, beside.products):
+        # The same yard, tag for tag: only the rings move.
+        assert (b.id, b.stack_x_m, b.height_m, b.tag_rotation_deg, b.has_ring) == \
+            (a.id, a.stack_x_m, a.height_m, a.tag_rotation_deg, a.has_ring)
+        assert b.tag_xy_m == (a.x_m, a.y_m) and not a.ring_beside
+        if not b.has_ring:
+            assert (b.x_m, b.y_m) == (a.x_m, a.y_m) and not b.ring_beside
+            continue
+        assert b.ring_beside and beside.ring_of(b) == beside.beside_ring
+        assert math.dist((b.x_m, b.y_m), b.tag_xy_m) == pytest.approx(spec.beside_distance_m)
+        disc = Point(b.x_m, b.y_m).buffer(beside.beside_ring.label_radius_m, 64)
+        label = Polygon(tag_corners_m(b, label_side_m(beside.tag, None)))
+        top = b.footprint()
+        assert top.contains(disc) and top.contains(label), b.id
+        assert disc.distance(label) >= spec.beside_gap_m - 1e-3, b.id  # clear of the tag whatever its turn
+
+
+def test_mixed_rings_are_beside_or_around_at_random_and_seeded() -> None:
+    area = box(0, 0, 80, 50)
+    mixed = place_products(area, 40, 6, LayoutSpec(ring_placement="mixed"))
+    beside = place_products(area, 40, 6, LayoutSpec(ring_placement="beside"))
+    assert mixed == place_products(area, 40, 6, LayoutSpec(ring_placement="mixed"))
+    ringed = [p for p in mixed.products if p.has_ring]
+    n_beside = sum(p.ring_beside for p in ringed)
+    assert 0 < n_beside < len(ringed)
+    for m, b in zip(mixed.products, beside.products):
+        if m.ring_beside:  # a ring that lies beside its tag lies where the "beside" yard has it
+            assert (m.x_m, m.y_m) == (b.x_m, b.y_m)
+        else:
+            assert (m.x_m, m.y_m) == m.tag_xy_m == b.tag_xy_m
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"ring_placement": "on top"}, "ring placement"),
+    ({"ring_placement": "beside", "stack_width_m": 0.8}, "does not fit"),
+    ({"ring_placement": "mixed", "beside_ring": RingSpec(0.3, 0.02)}, "does not fit"),
+])
+def test_ring_placements_that_cannot_be_made_are_refused(kwargs, message: str) -> None:
+    with pytest.raises(ScenarioError, match=message):
+        LayoutSpec(**kwargs)
+
+
+def test_ring_placement_round_trips_and_old_files_read_as_rings_around(tmp_path: Path) -> None:
+    scenario = place_products(box(0, 0, 80, 50), 20, 5, LayoutSpec(ring_placement="mixed")).with_origin(51.43, 6.76)
+    path, geo = write_scenario(tmp_path / "scenario.json", scenario)
+    doc = json.loads(path.read_text())
+    jsonschema.validate(doc, load_schema())
+    assert doc["ring_placement"] == "mixed" and doc["beside_ring"]["radius_m"] == 0.10
+    back = read_scenario(path)
+    assert back.ring_placement == "mixed" and back.beside_ring == scenario.beside_ring
+    for p, q, f in zip(scenario.products, back.products, json.loads(geo.read_text())["features"]):
+        assert (q.has_ring, q.ring_beside) == (p.has_ring, p.ring_beside)
+        assert math.dist((p.x_m, p.y_m), (q.x_m, q.y_m)) < 1e-4
+        assert math.dist(p.tag_xy_m, q.tag_xy_m) < 1e-4
+        assert f["properties"]["ring_placement"] == (p.ring_placement if p.has_ring else None)
+    assert any(q.ring_beside for q in back.products)
+    # A file written before ring placements existed: no placement anywhere, no tag centre.
+    old = scenario_to_dict(place_products(box(0, 0, 80, 50), 20, 5).with_origin(51.43, 6.76))
+    del old["ring_placement"], old["beside_ring"]
+    for q in old["products"]:
+        del q["tag"]["x_m"], q["tag"]["y_m"]
+        if q["ring"] is not None:
+            del q["ring"]["placement"], q["ring"]["x_m"], q["ring"]["y_m"]
+    jsonschema.validate(old, load_schema())
+    read = scenario_from_dict(old)
+    assert read.ring_placement == "around" and read.beside_ring == RingSpec.beside()
+    assert not any(q.ring_beside for q in read.products)
+    assert all(q.tag_xy_m == (q.x_m, q.y_m) for q in read.products)
+
+
+def test_a_ring_beside_its_tag_needs_the_tags_own_centre() -> None:
+    d = scenario_to_dict(place_products(box(0, 0, 80, 50), 6, 5, LayoutSpec(ring_placement="beside", ring_share=1.0)))
+    q = d["products"][0]
+    assert q["ring"]["placement"] == "beside"
+    q["tag"]["x_m"], q["tag"]["y_m"] = q["x_m"], q["y_m"]
+    with pytest.raises(ScenarioError, match="tag's own centre"):
+        scenario_from_dict(d)
+
+
+def test_cli_scenario_ring_placement(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "scenario.json"
+    assert main(["scenario", str(DEMO_YARD), "--preset", "indoor-22", "--ring-placement", "beside",
+                 "-o", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["ring_placement"] == "beside"
+    ringed = [q for q in doc["products"] if q["ring"] is not None]
+    assert ringed and all(q["ring"]["placement"] == "beside" and q["ring"]["radius_m"] == 0.10 for q in ringed)
+    assert "beside the tag" in capsys.readouterr().out
+    default = tmp_path / "default.json"
+    assert main(["scenario", str(DEMO_YARD), "--preset", "indoor-22", "-o", str(default)]) == 0
+    assert json.loads(default.read_text())["ring_placement"] == "around"
