@@ -399,11 +399,8 @@ class Pipeline:
             t0, before = self._last_centres
             common = image_velocity_px_s(before, t0, now, t_s)
             if common is not None:
-                for k in now:
-                    if k in before:
-                        v = image_velocity_px_s({k: before[k]}, t0, {k: now[k]}, t_s)
-                        if v is not None:
-                            own[k] = v
+                dt = t_s - t0
+                own = {k: ((x - before[k][0]) / dt, (y - before[k][1]) / dt) for k, (x, y) in now.items() if k in before}
         if common is not None:
             self._last_velocity = (t_s, common)
         elif self._last_velocity is not None and 0 < t_s - self._last_velocity[0] <= MAX_VELOCITY_AGE_S:

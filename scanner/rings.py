@@ -36,7 +36,7 @@ position is that ring's centre (for a frame without it, see `scanner.pipeline`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from statistics import median
 from typing import Sequence
 
@@ -153,14 +153,6 @@ def hole_circles(image: np.ndarray, r_min: float, r_max: float, contrast: float)
         if n_band > 0 and inside / int(area[k]) >= (float(band.sum()) - inside) / n_band + contrast:
             found.append((centroids[k, 0], centroids[k, 1], 0.25 * (bw[k] + bh[k])))
     return np.array(found, np.float32).reshape(-1, 3)
-
-
-def _circles(image: np.ndarray, config: RingConfig, min_dist: float, r_min: int, r_max: int,
-             detector: str) -> np.ndarray:
-    """Candidate circles in a work region by `detector` ("hough" or "contours")."""
-    if detector == "contours":
-        return hole_circles(image, r_min, r_max, config.hole_contrast)
-    return hough_circles(image, config, min_dist, r_min, r_max)
 
 
 def candidates(center_px: Point, circles: np.ndarray, threshold_px: float) -> list[Ring]:
@@ -360,33 +352,17 @@ def _refined(gray: np.ndarray, start: Point, r_lo: float, r_hi: float, narrow: f
     return None if fine is None else Ring((fine.center_px[0] + x0, fine.center_px[1] + y0), fine.radius_px)
 
 
-def _detectors(config: RingConfig) -> tuple[str, ...]:
-    return ("contours", "hough") if config.detector == "both" else (config.detector,)
-
-
 def find_ring(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(), pyramid: Pyramid = None) -> Ring | None:
-    """The ring printed around `tag` (concentric with it), searched in a region of the
-    full-resolution `gray` (a view); None if there is none.
+    """The ring printed around `tag` (concentric with it), searched by Hough in a region of
+    the full-resolution `gray` (a view); None if there is none.
 
-    Candidate circles come from `config.detector`'s detectors in turn, until one verifies.
+    The transform runs on that region downscaled until the tag is about `work_side_px`
+    wide (`_work_region`; Hough's cost grows fast with the radius range), with the paper's
+    parameters scaled to that size; the circle is then refined at full resolution by
+    `refine_ring` and must be centred within `assoc_sides` of the tag.
     """
     if not config.enabled:
         return None
-    for detector in _detectors(config):
-        ring = _find_ring(gray, tag, config, pyramid, detector)
-        if ring is not None:
-            return ring
-    return None
-
-
-def _find_ring(gray: np.ndarray, tag: Tag, config: RingConfig, pyramid: Pyramid, detector: str) -> Ring | None:
-    """`find_ring` with the candidates of one detector.
-
-    The detector runs on that region downscaled until the tag is about
-    `work_side_px` wide (`_work_region`; Hough's cost grows fast with the radius range),
-    with the paper's parameters scaled to that size; the circle is then refined at full
-    resolution by `refine_ring` and must be centred within `assoc_sides` of the tag.
-    """
     _, _, r_max, _ = config.scaled(tag.side_px)
     half = r_max + 2 * config.median_ksize + 2
     level = 0
@@ -400,7 +376,7 @@ def _find_ring(gray: np.ndarray, tag: Tag, config: RingConfig, pyramid: Pyramid,
     min_dist, r_min, r_max_s, _ = config.scaled(tag.side_px * work.scale)
     if min(work.image.shape[:2]) < 2 * r_min:
         return None
-    circles = _circles(work.image, config, min_dist, r_min, r_max_s, detector)
+    circles = hough_circles(work.image, config, min_dist, r_min, r_max_s)
     if len(circles) == 0:
         return None
     return _verified_around(gray, tag, config, work.to_full(circles))
@@ -451,13 +427,13 @@ def find_rings_beside(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m
     """Verified rings of the paper's metric radius whose centres lie within
     `threshold_sides` of `tag`'s centre, nearest first (Algorithm 2's candidates).
 
-    One candidate search (`config.detector`) on the region within `search_sides` (plus a
-    ring radius) of the tag, downscaled so the smallest admissible ring is `work_ring_px`
+    One Hough transform on the region within `search_sides` (plus a ring radius) of the
+    tag, downscaled so the smallest admissible ring is `work_ring_px`
     (8 px) in radius (a ~23 px tag for a 20 cm tag and a 7 cm ring; at 7 px Hough misses
     some 7–7.5 cm rings); the symbol is blanked first. Candidate circles whose centre lies
     within `search_sides` are verified at full resolution by `refine_ring`, nearest first, at
     most `max_refines`: from the candidate's centre, and if that fails from the centre
-    `_ring_centre` finds near it. With "both", Hough runs only when the contours verify nothing.
+    `_ring_centre` finds near it (a Hough centre can lie a third of a radius off).
     """
     if not (config.enabled and config.beside) or not tag_size_m > 0:
         return ()
@@ -473,12 +449,8 @@ def find_rings_beside(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m
     r_min, r_max = max(1, round(r_lo * work.scale)), max(2, math.ceil(r_hi * work.scale))
     if min(work.image.shape[:2]) < 2 * r_min:
         return ()
-    for detector in _detectors(config):
-        circles = _circles(work.image, config, max(1.0, config.min_dist_px * k), r_min, r_max, detector)
-        found = _verified_beside(gray, tag, config, work.to_full(circles), r_lo, r_hi)
-        if found:
-            return found
-    return ()
+    circles = hough_circles(work.image, config, max(1.0, config.min_dist_px * k), r_min, r_max)
+    return _verified_beside(gray, tag, config, work.to_full(circles), r_lo, r_hi)
 
 
 def _verified_beside(gray: np.ndarray, tag: Tag, config: RingConfig, circles: np.ndarray, r_lo: float,
@@ -551,8 +523,9 @@ def _expected_ring(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m: f
 
 def tag_rings(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(), tag_size_m: float | None = None,
               pyramid: Pyramid = None, expected_px: Point | None = None) -> tuple[Ring, ...]:
-    """Algorithm 2's candidate rings of one tag, nearest first: the ring around it if there
-    is one (nothing nearer can exist), else the metric rings beside it (with `tag_size_m`).
+    """Algorithm 2's candidate rings of one tag by the per-tag Hough searches, nearest
+    first: the ring around it if there is one (nothing nearer can exist), else the metric
+    rings beside it (with `tag_size_m`).
 
     `expected_px` is where this tag's ring beside it lies if it is the one seen in earlier
     frames (`scanner.pipeline`): verified there first (~0.05 ms, against ~2 ms for both
@@ -621,7 +594,7 @@ def frame_rings(gray: np.ndarray, tags: Sequence[Tag], config: RingConfig = Ring
         elif i in beside:
             out[i] = verify.beside(tags[i], *beside[i])
         if not out[i] and config.detector == "both":
-            out[i] = tag_rings(gray, tags[i], replace(config, detector="hough"), sizes[i], pyramid)
+            out[i] = tag_rings(gray, tags[i], config, sizes[i], pyramid)
     return [r or () for r in out]
 
 
