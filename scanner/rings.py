@@ -546,20 +546,31 @@ def _levels(gray: np.ndarray, pyramid: Pyramid) -> list[tuple[np.ndarray, int]]:
 
 
 def frame_circles(gray: np.ndarray, tags: Sequence[Tag], r_min_px: float, r_max_px: float, config: RingConfig,
-                  pyramid: Pyramid = None) -> np.ndarray:
-    """Candidate ring circles (x, y, r), full-resolution pixels, anywhere in the frame: one
-    `hole_circles` pass on the coarsest copy of the frame (`pyramid`) where the smallest
-    admissible radius `r_min_px` still spans `work_ring_px`, with every tag's symbol blanked
-    (a readable symbol holds no ring, and its light modules would be candidates).
+                  pyramid: Pyramid = None, near: Sequence[Tag] = ()) -> np.ndarray:
+    """Candidate ring circles (x, y, r), full-resolution pixels: one `hole_circles` pass on
+    the coarsest copy of the frame (`pyramid`) where the smallest admissible radius
+    `r_min_px` still spans `work_ring_px`, with every tag's symbol blanked (a readable symbol
+    holds no ring, and its light modules would be candidates).
 
     Done once per frame, not once per tag: at a yard's density the regions about the tags
-    that a per-tag search reads add up to more than the whole frame at that scale.
+    that a per-tag search reads add up to more than the whole frame at that scale. With
+    `near`, only the box that holds their search areas is read (a sparse yard's frame is
+    mostly empty); it reaches beyond every candidate those tags can use by the largest
+    hole and the threshold's square, so their candidates are the same as on the whole frame.
     """
     src, f = gray, 1
     for img, k in _levels(gray, pyramid):
         if r_min_px / k >= config.work_ring_px:
             src, f = img, k
-    work = _Work(src.copy(), 1.0 / f, 0.0, 0.0)
+    h, w = src.shape[:2]
+    x0, y0, x1, y1 = 0, 0, w, h
+    if near:
+        reach = [config.search_sides * t.side_px + 3.5 * r_max_px + 4 * f for t in near]
+        x0 = max(0, int(min(t.center_px[0] - r for t, r in zip(near, reach)) / f))
+        y0 = max(0, int(min(t.center_px[1] - r for t, r in zip(near, reach)) / f))
+        x1 = min(w, int(max(t.center_px[0] + r for t, r in zip(near, reach)) / f) + 2)
+        y1 = min(h, int(max(t.center_px[1] + r for t, r in zip(near, reach)) / f) + 2)
+    work = _Work(src[y0:y1, x0:x1].copy(), 1.0 / f, float(x0 * f), float(y0 * f))
     for tag in tags:
         _blank_symbol(work, tag)
     return work.to_full(hole_circles(work.image, r_min_px / f, r_max_px / f, config.hole_contrast))
@@ -585,7 +596,8 @@ def frame_rings(gray: np.ndarray, tags: Sequence[Tag], config: RingConfig = Ring
         return [r or () for r in out]
     beside = {i: metric_radius_px(tags[i], config, sizes[i]) for i in todo if sizes[i] and config.beside}
     ranges = [around_radius_px(tags[i], config) for i in todo] + list(beside.values())
-    circles = frame_circles(gray, tags, min(lo for lo, _ in ranges), max(hi for _, hi in ranges), config, pyramid)
+    circles = frame_circles(gray, tags, min(lo for lo, _ in ranges), max(hi for _, hi in ranges), config, pyramid,
+                            [tags[i] for i in todo])
     verify = _Verifier(gray, circles, list(beside.values()), median(tags[i].side_px for i in todo), config)
     for i in todo:
         around = _verified_around(gray, tags[i], config, circles)
