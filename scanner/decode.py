@@ -18,7 +18,9 @@ composed 4K frames with 20 tags; see benchmarks/scanner_bench.py):
 3. If the boxes cover more than 80 % of the frame, whole frames are cheaper: the earlier
    strategy, at the scale the module hint allows — a 2× downscaled copy from 5.8 px/module
    (the 2× pass alone finds 200/200 at 6 px/module, 198/200 at 5, 188/200 at 4), a 1.5×
-   (bilinear) copy from 4.4 px/module (200/200 at 4.5), else full resolution.
+   (bilinear) copy from 4.4 px/module (200/200 at 4.5), else full resolution; without a
+   hint (the first frame, a still) at full resolution, as the boxes would have been (on 6
+   independent textured frames at 3–4 px/module the 2× copy read 52 tags, full resolution 72).
 4. Fallback passes only where a symbol was located but not decoded (`RawCode.valid` is
    False): zxing's global-histogram binariser, then CLAHE, histogram equalisation, and
    blur plus adaptive threshold (the paper's preprocessing), on that region only.
@@ -467,9 +469,12 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
             quarter = downscaled(downscaled(gray, 2), 2)
         boxes = candidate_boxes(quarter, w, h)
         if sum(box_area_px(b) for b in boxes) > CANDIDATE_MAX_AREA * w * h:
-            # Texture everywhere (or huge tags): whole frames are cheaper, at the hinted scale.
+            # Texture everywhere (or huge tags): whole frames are cheaper, at the hinted
+            # scale; without a hint at full resolution, as the boxes would have been (the 2×
+            # copy loses symbols below ~6 px/module).
             roi_mode = False
-            factor = decode_factor(w, replace(config, candidates=False), module_px_hint)
+            factor = 1.0 if module_px_hint is None else decode_factor(w, replace(config, candidates=False),
+                                                                      module_px_hint)
             if small is not None and small.shape[1] != round(w / factor):
                 small = None
         else:

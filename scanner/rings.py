@@ -5,7 +5,8 @@ Two placements of the marker are looked for:
 * **Around the tag** (printed concentric with it, radius ~0.9 tag side). The paper's pixel
   lengths (radius 15–50 px) are taken to hold for a tag whose side is `reference_side_px`
   (30 px) and are scaled by the actual tag side, so that they hold at any altitude: radii
-  of 0.75 (outside the symbol) to 1.67 tag sides. A candidate circle within twice
+  of 0.75 (outside the symbol) to 1.67 tag sides. The ring is first verified about the
+  tag's own centre (`refine_ring`, no candidate needed); else a candidate circle within twice
   `assoc_sides` of the tag admits a sub-pixel search and verification (`refine_ring`); the
   ring must then be centred within `assoc_sides` (0.25) tag sides of the tag's centre.
   This placement is outside the paper's 7–15 cm for any tag above 8 cm, hence a search of
@@ -47,6 +48,7 @@ from scanner.errors import BadParameter
 from scanner.model import Point, Ring, Tag
 
 MIN_RING_CONTRAST = 20.0  # grey levels between a ring's darkest line and its surroundings
+RING_RAY_SHARE = 0.6  # the share of rays on which a ring must show: a strap or glare may hide the rest
 DETECTORS = ("hough", "contours", "both")
 MIN_HOLE_FILL = 0.6  # a hole's area over its enclosing circle's: a disc seen ≤ 30° off-axis fills 0.87
 MAX_RING_RMS_NARROW = 0.12  # edge-point scatter allowed, as a share of the search half-width
@@ -183,6 +185,13 @@ def _profiles(gray: np.ndarray, cx: float, cy: float, radii: np.ndarray, rays: i
                      borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
 
 
+def _share_at_least(values: np.ndarray, share: float) -> np.ndarray:
+    """Per column of `values` (rows: rays), the largest v that at least `share` of the rows
+    reach (≥ v): an order statistic, so a few outlying rays do not move it."""
+    k = max(0, math.ceil(share * values.shape[0]) - 1)
+    return -np.partition(-values, k, axis=0)[k]
+
+
 def _ray_minima(prof: np.ndarray, radii: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray] | None:
     """Per ray, the centre of its dark stroke: the darkness-weighted mean radius below the
     ray's mid-grey (robust to flat-bottomed wide strokes). (rows, radii) or None.
@@ -196,8 +205,8 @@ def _ray_minima(prof: np.ndarray, radii: np.ndarray, step: float) -> tuple[np.nd
         return None
     p = prof[rows]
     lo, hi = p.min(axis=1, keepdims=True), p.max(axis=1, keepdims=True)
-    if float((hi - lo).sum()) < MIN_RING_CONTRAST * len(rows):  # mean contrast (np.mean costs ~10 µs)
-        return None
+    if _share_at_least(hi[:, 0] - lo[:, 0], RING_RAY_SHARE) < MIN_RING_CONTRAST:
+        return None  # clear on too few rays: a few rays across a neighbour's stroke are not a ring
     w = np.maximum(0.5 * (lo + hi) - p, 0.0)
     return rows, (w @ radii.astype(np.float64)) / np.maximum(w.sum(axis=1), 1e-9)
 
@@ -223,8 +232,10 @@ def refine_ring(gray: np.ndarray, center_px: Point, r_lo_px: float, r_hi_px: flo
                 rays: int = 32) -> Ring | None:
     """The dark ring about `center_px` with radius in [r_lo, r_hi], sub-pixel; None if there is none.
 
-    1. The darkest radius of the mean radial profile: a ring is dark on every ray, while
-       clutter (bar stripes, QR texture, shadows) averages out.
+    1. The darkest radius of the radial profile that `RING_RAY_SHARE` of the rays reach: a
+       ring is dark on most rays, while clutter (bar stripes, QR texture, shadows, a
+       neighbour's stroke crossing a few rays) is not; a mean would let a few black rays
+       make a dip on a featureless patch.
     2. On each of `rays` profiles, the darkest point within ±`narrow_px` of that radius
        (parabolic sub-sample), then a least-squares circle (Kåsa); repeated once about the
        fitted centre. A true ring gives an interior minimum on most rays, a clear contrast,
@@ -235,10 +246,10 @@ def refine_ring(gray: np.ndarray, center_px: Point, r_lo_px: float, r_hi_px: flo
     radii = np.arange(max(1.0, r_lo_px), r_hi_px, step, dtype=np.float32)
     if len(radii) < 5:
         return None
-    mean = _profiles(gray, cx, cy, radii, rays).sum(axis=0) * np.float32(1.0 / rays)
-    k0 = int(mean.argmin())
-    if float(mean.sum()) / len(mean) - float(mean[k0]) < MIN_RING_CONTRAST:
-        return None  # no radius is dark on (nearly) every ray: clutter, not a ring
+    typical = -_share_at_least(-_profiles(gray, cx, cy, radii, rays), RING_RAY_SHARE)  # dark on that share of rays
+    k0 = int(typical.argmin())
+    if float(typical.sum()) / len(typical) - float(typical[k0]) < MIN_RING_CONTRAST:
+        return None  # no radius is dark on most rays: clutter, not a ring
     r0 = float(radii[k0])
     narrow = narrow_px
     for _ in range(2):
@@ -396,8 +407,8 @@ def _verified_around(gray: np.ndarray, tag: Tag, config: RingConfig, circles: np
 
     The candidates only have to lie within twice that threshold (a Hough centre is
     quantised to a work pixel and pulled by clutter such as bar stripes); Algorithm 2's
-    threshold then applies to the refined ring. The search starts from the tag's sub-pixel
-    centre (rings are printed concentric), then from the candidates' centres.
+    threshold then applies to the refined ring. The search starts from the candidates'
+    centres (the tag's own centre is `_centred_ring`'s).
     """
     _, _, _, assoc = config.scaled(tag.side_px)
     ranked = candidates(tag.center_px, circles, 2.0 * assoc)
@@ -405,7 +416,7 @@ def _verified_around(gray: np.ndarray, tag: Tag, config: RingConfig, circles: np
         return None
     r_lo, r_hi = around_radius_px(tag, config)
     narrow = max(3.0, config.refine_narrow_sides * tag.side_px)
-    for start in [tag.center_px] + [c.center_px for c in ranked]:
+    for start in [c.center_px for c in ranked]:
         ring = _refined(gray, start, r_lo, r_hi, narrow)
         if ring is not None and math.dist(ring.center_px, tag.center_px) <= assoc:
             return ring
@@ -450,27 +461,8 @@ def find_rings_beside(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m
     if min(work.image.shape[:2]) < 2 * r_min:
         return ()
     circles = hough_circles(work.image, config, max(1.0, config.min_dist_px * k), r_min, r_max)
-    return _verified_beside(gray, tag, config, work.to_full(circles), r_lo, r_hi)
-
-
-def _verified_beside(gray: np.ndarray, tag: Tag, config: RingConfig, circles: np.ndarray, r_lo: float,
-                     r_hi: float) -> tuple[Ring, ...]:
-    """The rings among candidate `circles` (full-resolution (x, y, r)) that `refine_ring`
-    verifies within `threshold_sides` of `tag`, nearest first (see `find_rings_beside`)."""
-    threshold = config.threshold_sides * tag.side_px
-    narrow = max(3.0, config.refine_narrow_sides * tag.side_px)
-    found: list[Ring] = []
-    for cand in candidates(tag.center_px, circles, config.search_sides * tag.side_px)[:config.max_refines]:
-        if any(math.dist(cand.center_px, r.center_px) < 0.5 * r_lo for r in found):
-            continue  # another candidate of a ring already verified (its other edge, its disc)
-        ring = _refined(gray, cand.center_px, r_lo, r_hi, narrow)  # ~0.04 ms: most candidates will do
-        if ring is None:
-            ring = _refined(gray, _ring_centre(gray, cand.center_px, r_lo, r_hi, 0.5 * r_lo), r_lo, r_hi, narrow)
-        if ring is None or math.dist(ring.center_px, tag.center_px) > threshold:
-            continue
-        if not any(math.dist(ring.center_px, r.center_px) < 0.5 * r_lo for r in found):
-            found.append(ring)
-    return tuple(sorted(found, key=lambda r: math.dist(r.center_px, tag.center_px)))
+    verify = _Verifier(gray, work.to_full(circles), [(r_lo, r_hi)], tag.side_px, config, recentre=True)
+    return verify.beside(tag, r_lo, r_hi)
 
 
 def _ring_centre(gray: np.ndarray, start: Point, r_lo: float, r_hi: float, reach_px: float,
@@ -521,6 +513,28 @@ def _expected_ring(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m: f
     return None
 
 
+def _centred_ring(gray: np.ndarray, tag: Tag, config: RingConfig) -> tuple[Ring] | None:
+    """The ring printed around `tag` verified from the tag's own centre, or None.
+
+    Such rings are printed concentric, so no candidate circle is needed to know where to
+    look: one `refine_ring` (~0.05 ms) decides, as it does for every candidate, against a
+    frame's hole map or a Hough transform for the tags it settles."""
+    if not config.enabled:
+        return None
+    r_lo, r_hi = around_radius_px(tag, config)
+    ring = _refined(gray, tag.center_px, r_lo, r_hi, max(3.0, config.refine_narrow_sides * tag.side_px))
+    if ring is not None and math.dist(ring.center_px, tag.center_px) <= config.assoc_sides * tag.side_px:
+        return (ring,)
+    return None
+
+
+def _known_ring(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m: float | None,
+                expected_px: Point | None) -> tuple[Ring] | None:
+    """The ring verified where it is known to be if it is there: beside `tag` where earlier
+    frames saw it (`expected_px`), or around it; None if neither holds."""
+    return _expected_ring(gray, tag, config, tag_size_m, expected_px) or _centred_ring(gray, tag, config)
+
+
 def tag_rings(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(), tag_size_m: float | None = None,
               pyramid: Pyramid = None, expected_px: Point | None = None) -> tuple[Ring, ...]:
     """Algorithm 2's candidate rings of one tag by the per-tag Hough searches, nearest
@@ -529,9 +543,10 @@ def tag_rings(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(), tag
 
     `expected_px` is where this tag's ring beside it lies if it is the one seen in earlier
     frames (`scanner.pipeline`): verified there first (~0.05 ms, against ~2 ms for both
-    searches on bar stripes), and searched for as usual only when it is not.
+    searches on bar stripes), then about the tag's own centre (`_centred_ring`), and
+    searched for as usual only when neither holds.
     """
-    seen = _expected_ring(gray, tag, config, tag_size_m, expected_px)
+    seen = _known_ring(gray, tag, config, tag_size_m, expected_px)
     if seen is not None:
         return seen
     around = find_ring(gray, tag, config, pyramid)
@@ -590,7 +605,7 @@ def frame_rings(gray: np.ndarray, tags: Sequence[Tag], config: RingConfig = Ring
     expected = list(expected_px) if expected_px is not None else [None] * len(tags)
     if not config.enabled or config.detector == "hough":
         return [tag_rings(gray, t, config, m, pyramid, e) for t, m, e in zip(tags, sizes, expected)]
-    out: list[tuple[Ring, ...] | None] = [_expected_ring(gray, t, config, m, e) for t, m, e in zip(tags, sizes, expected)]
+    out: list[tuple[Ring, ...] | None] = [_known_ring(gray, t, config, m, e) for t, m, e in zip(tags, sizes, expected)]
     todo = [i for i, r in enumerate(out) if r is None]
     if not todo:
         return [r or () for r in out]
@@ -616,12 +631,13 @@ class _Verifier:
     Every circle is refined (`refine_ring`) over the union of the tags' metric radius
     ranges, then checked against each tag's own range: neighbouring tags share candidates
     (a ring within one tag's search radius usually lies within another's), and this
-    verifies it once for all of them.
+    verifies it once for all of them. With `recentre` (Hough's candidates, whose centres
+    are coarse), a circle that does not verify is tried again from `_ring_centre`'s centre.
     """
 
     def __init__(self, gray: np.ndarray, circles: np.ndarray, ranges: Sequence[tuple[float, float]],
-                 side_px: float, config: RingConfig) -> None:
-        self.gray, self.circles, self.config = gray, circles, config
+                 side_px: float, config: RingConfig, recentre: bool = False) -> None:
+        self.gray, self.circles, self.config, self.recentre = gray, circles, config, recentre
         self.r_lo = min((lo for lo, _ in ranges), default=0.0)
         self.r_hi = max((hi for _, hi in ranges), default=0.0)
         self.narrow = max(3.0, config.refine_narrow_sides * side_px)
@@ -629,8 +645,12 @@ class _Verifier:
 
     def _ring(self, j: int) -> Ring | None:
         if j not in self._done:
-            x, y, _ = self.circles[j]
-            self._done[j] = _refined(self.gray, (float(x), float(y)), self.r_lo, self.r_hi, self.narrow)
+            start = (float(self.circles[j, 0]), float(self.circles[j, 1]))
+            ring = _refined(self.gray, start, self.r_lo, self.r_hi, self.narrow)  # ~0.04 ms: most candidates will do
+            if ring is None and self.recentre:  # a Hough centre can lie a third of a radius off
+                start = _ring_centre(self.gray, start, self.r_lo, self.r_hi, 0.5 * self.r_lo)
+                ring = _refined(self.gray, start, self.r_lo, self.r_hi, self.narrow)
+            self._done[j] = ring
         return self._done[j]
 
     def beside(self, tag: Tag, r_lo: float, r_hi: float) -> tuple[Ring, ...]:

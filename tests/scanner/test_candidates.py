@@ -97,12 +97,23 @@ def test_4k_frame_is_decoded_in_regions_only() -> None:
     assert sorted(c.text for c in codes) == sorted(t.payload for t in drawn)
 
 
-def test_textured_frame_falls_back_to_whole_frame_decoding() -> None:
+# (module px of the tag, the last frame's module hint, passes): a frame textured all over
+# is decoded whole, at the scale the hint allows; without a hint at full resolution, as its
+# candidate boxes would have been (a 3.5 px/module tag is lost on the 2× copy).
+WHOLE_FRAME = [
+    pytest.param(5.0, 6.0, ["downscale2"], id="hint of large modules: the 2x copy"),
+    pytest.param(3.5, None, ["full"], id="no hint: full resolution"),
+    pytest.param(5.0, None, ["full"], id="no hint, large modules: full resolution"),
+]
+
+
+@pytest.mark.parametrize("module_px, hint, expected", WHOLE_FRAME)
+def test_textured_frame_falls_back_to_whole_frame_decoding(module_px, hint, expected) -> None:
     rng = np.random.default_rng(0)
     img = np.kron(rng.integers(0, 2, (216, 384)).astype(np.uint8) * 255, np.ones((10, 10), np.uint8))
-    drawn = draw_tag(img, TagSpec("SB-TEXTURE", (1900.0, 1000.0), 5.0, 20.0, quiet_modules=6))
-    codes, passes = find_tags(img, DECODER, DecodeConfig(full_res_if_empty=False), None)
-    assert passes == ["downscale2"]  # the whole frame, at the scale the module hint allows
+    drawn = draw_tag(img, TagSpec("SB-TEXTURE", (1900.0, 1000.0), module_px, 20.0, quiet_modules=6))
+    codes, passes = find_tags(img, DECODER, DecodeConfig(full_res_if_empty=False), hint)
+    assert passes == expected
     assert [c.text for c in codes] == [drawn.payload]
 
 

@@ -13,7 +13,7 @@ from scanner.errors import BadParameter
 from scanner.model import Pose, Ring, Tag
 from scanner.pipeline import Pipeline, PipelineConfig
 from scanner.rings import RingConfig, associate, hole_circles
-from tests.scanner.synth import TagSpec, background, draw_tag
+from tests.scanner.synth import TagSpec, background, draw_tag, grid_scene
 from yardcore.camera import CameraModel
 
 MODULE_PX = 4.0
@@ -355,3 +355,45 @@ def test_the_contour_search_runs_once_per_frame_whatever_the_number_of_tags(monk
     assert calls == {"holes": 1, "hough": 0}
     for i, ring_c in enumerate(rings):
         assert math.dist(found[f"K-{i}"].position_px, ring_c) < 0.5
+
+
+
+def test_no_ring_is_found_on_the_background_between_tags() -> None:
+    """Frames of tags with and without rings around them, in sequence as the daemon sees
+    them: a tag without a ring gets none (the verification once took a featureless patch
+    between three tags, a few of whose rays crossed the neighbours' strokes, for a ring)."""
+    pipe = Pipeline(PipelineConfig(tag_size_m=TAG_M))
+    for i in range(4):
+        img, drawn = grid_scene(1920, 1080, 20, 4.0, seed=100 + i)
+        truth = {d.payload: d for d in drawn}
+        for det in pipe.process_frame(img, Pose(heading_deg=0.0), i, i / 30.0).detections:
+            assert (det.ring is not None) == (truth[det.id].ring_radius_px is not None), (i, det.id, det.ring)
+            assert math.dist(det.position_px, truth[det.id].center_px) < 1.0, (i, det.id)
+
+
+def _marker_at_centre(img: np.ndarray) -> None:
+    draw_marker(img, (200.0, 200.0), radius_m=52.0 / PX_M)
+
+
+def _marker_behind_a_strap(img: np.ndarray) -> None:
+    _marker_at_centre(img)
+    img[185:215, :] = 90  # a dark strap across the marker: the stroke still shows on most rays
+
+
+# (what is drawn, a ring of radius ~52 px verified about (200, 200)?): the verification asks
+# for a dark stroke on most rays, not a dip in the mean that a few black rays can make.
+VERIFIED = [
+    pytest.param(_marker_at_centre, True, id="marker"),
+    pytest.param(_marker_behind_a_strap, True, id="marker behind a strap"),
+    pytest.param(lambda img: None, False, id="featureless patch"),
+]
+
+
+@pytest.mark.parametrize("draw, verified", VERIFIED)
+def test_refine_ring_verifies_a_stroke_seen_on_most_rays_only(draw, verified) -> None:
+    img = _canvas()
+    draw(img)
+    ring = rings_module.refine_ring(img, (201.5, 199.0), 28.0, 65.0, 10.0)
+    assert (ring is not None) == verified, ring
+    if verified:
+        assert math.dist(ring.center_px, (200.0, 200.0)) < 0.3 and abs(ring.radius_px - 52.0) < 0.5
