@@ -357,6 +357,30 @@ def test_the_contour_search_runs_once_per_frame_whatever_the_number_of_tags(monk
         assert math.dist(found[f"K-{i}"].position_px, ring_c) < 0.5
 
 
+@DETECTORS
+def test_rings_printed_around_their_tags_need_no_search_for_candidates(detector: str, monkeypatch) -> None:
+    """A ring around its tag is verified from the tag's own centre: a frame whose tags all
+    carry one runs neither the hole map nor a Hough transform."""
+    img, drawn = grid_scene(1920, 1080, 12, 4.0, seed=7, ring_share=1.0)
+    calls = {"hole_circles": 0, "hough_circles": 0}
+
+    def counting(name: str):
+        real = getattr(rings_module, name)
+
+        def counted(*args, **kwargs):
+            calls[name] += 1
+            return real(*args, **kwargs)
+        return counted
+
+    for name in calls:
+        monkeypatch.setattr(rings_module, name, counting(name))
+    _, found = scan(img, detector=detector)
+    assert len(found) == len(drawn) and calls == {"hole_circles": 0, "hough_circles": 0}
+    for d in drawn:
+        ring = found[d.payload].ring
+        assert ring is not None and math.dist(ring.center_px, d.center_px) < 0.5
+        assert abs(ring.radius_px - d.ring_radius_px) < 1.0
+
 
 def test_no_ring_is_found_on_the_background_between_tags() -> None:
     """Frames of tags with and without rings around them, in sequence as the daemon sees
