@@ -351,6 +351,11 @@ def _blank_symbol(work: _Work, tag: Tag) -> None:
     cv2.fillConvexPoly(work.image, np.round(quad * 16).astype(np.int32), int(work.image.max()), cv2.LINE_8, 4)
 
 
+def _narrow_px(tag: Tag, config: RingConfig) -> float:
+    """`refine_ring`'s search half-width about a ring's radius, for rings near `tag`."""
+    return max(3.0, config.refine_narrow_sides * tag.side_px)
+
+
 def _refined(gray: np.ndarray, start: Point, r_lo: float, r_hi: float, narrow: float) -> Ring | None:
     """`refine_ring` on a view of `gray` just large enough, in full-frame coordinates."""
     gh, gw = gray.shape[:2]
@@ -415,7 +420,7 @@ def _verified_around(gray: np.ndarray, tag: Tag, config: RingConfig, circles: np
     if not ranked:
         return None
     r_lo, r_hi = around_radius_px(tag, config)
-    narrow = max(3.0, config.refine_narrow_sides * tag.side_px)
+    narrow = _narrow_px(tag, config)
     for start in [c.center_px for c in ranked]:
         ring = _refined(gray, start, r_lo, r_hi, narrow)
         if ring is not None and math.dist(ring.center_px, tag.center_px) <= assoc:
@@ -507,7 +512,7 @@ def _expected_ring(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m: f
     if expected_px is None or not tag_size_m or not (config.enabled and config.beside):
         return None
     r_lo, r_hi = metric_radius_px(tag, config, tag_size_m)
-    ring = _refined(gray, expected_px, r_lo, r_hi, max(3.0, config.refine_narrow_sides * tag.side_px))
+    ring = _refined(gray, expected_px, r_lo, r_hi, _narrow_px(tag, config))
     if ring is not None and math.dist(ring.center_px, tag.center_px) <= config.threshold_sides * tag.side_px:
         return (ring,)
     return None
@@ -522,7 +527,7 @@ def _centred_ring(gray: np.ndarray, tag: Tag, config: RingConfig) -> tuple[Ring]
     if not config.enabled:
         return None
     r_lo, r_hi = around_radius_px(tag, config)
-    ring = _refined(gray, tag.center_px, r_lo, r_hi, max(3.0, config.refine_narrow_sides * tag.side_px))
+    ring = _refined(gray, tag.center_px, r_lo, r_hi, _narrow_px(tag, config))
     if ring is not None and math.dist(ring.center_px, tag.center_px) <= config.assoc_sides * tag.side_px:
         return (ring,)
     return None
@@ -547,8 +552,12 @@ def tag_rings(gray: np.ndarray, tag: Tag, config: RingConfig = RingConfig(), tag
     searched for as usual only when neither holds.
     """
     seen = _known_ring(gray, tag, config, tag_size_m, expected_px)
-    if seen is not None:
-        return seen
+    return seen if seen is not None else _hough_rings(gray, tag, config, tag_size_m, pyramid)
+
+
+def _hough_rings(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m: float | None,
+                 pyramid: Pyramid) -> tuple[Ring, ...]:
+    """`tag_rings`' Hough searches alone: the ring around `tag`, else the rings beside it."""
     around = find_ring(gray, tag, config, pyramid)
     if around is not None:
         return (around,)
@@ -620,8 +629,8 @@ def frame_rings(gray: np.ndarray, tags: Sequence[Tag], config: RingConfig = Ring
             out[i] = (around,)
         elif i in beside:
             out[i] = verify.beside(tags[i], *beside[i])
-        if not out[i] and config.detector == "both":
-            out[i] = tag_rings(gray, tags[i], config, sizes[i], pyramid)
+        if not out[i] and config.detector == "both":  # the known places were tried above
+            out[i] = _hough_rings(gray, tags[i], config, sizes[i], pyramid)
     return [r or () for r in out]
 
 
