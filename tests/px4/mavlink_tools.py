@@ -72,6 +72,21 @@ class Record:
         path.write_text("".join(json.dumps(dataclasses.asdict(p)) + "\n" for p in self.track))
 
 
+# PX4 SIH at 5× sends hundreds of datagrams a second. The default receive buffer (~200 kB, a
+# few hundred datagrams) overflows whenever a reading thread waits a fraction of a second for
+# the interpreter on a busy machine: the recorder's lost GLOBAL_POSITION_INT then read as holes
+# in the coverage (seen in CI: 0.980 of the yard), the relay's as a link worse than the test's.
+RECEIVE_BUFFER_BYTES = 16 << 20
+SO_RCVBUFFORCE = 33  # Linux's (asm-generic/socket.h); Python's socket module does not name it
+
+
+def _enlarge_receive_buffer(sock: socket.socket) -> None:
+    try:  # root (CI, the namespace's owner) may exceed net.core.rmem_max
+        sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, RECEIVE_BUFFER_BYTES)
+    except PermissionError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+
+
 class Recorder:
     """Listens on PX4's GCS link (udp 14550 in its namespace) on a thread of its own."""
 
@@ -81,6 +96,7 @@ class Recorder:
         self._stop = threading.Event()
         self._conn = px4.call(mavutil.mavlink_connection, f"udpin:127.0.0.1:{px4.gcs_port}",
                               source_system=254, dialect="common")
+        _enlarge_receive_buffer(self._conn.port)
         self._thread = threading.Thread(target=self._run, name="px4-recorder", daemon=True)
         self._lock = threading.Lock()
 
@@ -192,6 +208,7 @@ class Relay:
 
 def _udp_socket(port: int) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    _enlarge_receive_buffer(s)
     s.bind(("127.0.0.1", port))
     s.settimeout(0.5)
     return s

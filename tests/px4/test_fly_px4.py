@@ -34,8 +34,15 @@ pytestmark = pytest.mark.timeout(900)
 
 
 def covered(plan, record, outdir) -> float:
-    """`track_coverage` of PX4's recorded track, which is kept in the outputs to look at."""
+    """`track_coverage` of PX4's recorded track, which is kept in the outputs to look at.
+
+    A hole in the recording would read as a hole in the coverage, so the recording is checked
+    first: PX4 sends GLOBAL_POSITION_INT every few tens of milliseconds of its own time, armed
+    or not."""
     record.save(outdir / "px4-track.jsonl")
+    times_s = [p.t_s for p in record.track]
+    gap_s = max((b - a for a, b in zip(times_s, times_s[1:])), default=0.0)
+    assert gap_s <= 0.25, f"the recorder missed {gap_s:.2f} s of PX4's track"
     return track_coverage(plan, record.track)
 
 
