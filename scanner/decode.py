@@ -23,7 +23,9 @@ composed 4K frames with 20 tags; see benchmarks/scanner_bench.py):
    independent textured frames at 3–4 px/module the 2× copy read 52 tags, full resolution 72).
 4. Fallback passes only where a symbol was located but not decoded (`RawCode.valid` is
    False): zxing's global-histogram binariser, then CLAHE, histogram equalisation, and
-   blur plus adaptive threshold (the paper's preprocessing), on that region only.
+   blur plus adaptive threshold (the paper's preprocessing), on that region only
+   (`fallback_regions`: about each finder of a "symbol" far larger than the frame's, which
+   is finders of several symbols grouped).
 5. A full-resolution pass when nothing was decoded (`full_res_if_empty`), or always
    (`thorough`, the offline `detect`).
 
@@ -64,6 +66,7 @@ MIN_MODULE_PX_FOR_DOWNSCALE = 5.8  # 6 px/module nominal, less the decoder's ~3 
 MIN_MODULE_PX_FOR_THIRD = 4.4  # 1.5× downscale from 4.5 px/module nominal
 FULL_RES_WIDTH_PX = 2560  # frames narrower than this are decoded at full resolution
 QR_MODULES_V1 = 21
+MAX_LOCATED_SIDE_RATIO = 2.0  # a located symbol wider than this × the frame's decoded ones is finders of several
 ZXING_PIXEL_ORIGIN_PX = 0.5  # where zxing-cpp puts the centre of pixel (0, 0): it counts from pixel edges
 
 
@@ -445,7 +448,7 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
     factor = 1.0 if roi_mode else decode_factor(w, config, module_px_hint)
     passes: list[str] = []
     found: list[FoundCode] = []
-    located: list[tuple[Point, float]] = []  # (centre, side) of symbols seen but not decoded
+    located: list[RawCode] = []  # symbols seen but not decoded, full-resolution corners
 
     def absorb(codes: list[RawCode], scale: float, pass_name: str) -> None:
         for c in codes:
@@ -462,7 +465,7 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
                     continue
                 found.append(FoundCode(c.text, corners, pass_name, c.modules))
             else:
-                located.append((centre, side))
+                located.append(RawCode("", corners, False, c.modules))
 
     if roi_mode:
         if quarter is None:
@@ -492,11 +495,53 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
         passes.append("full")
     if config.fallback and located:
         passes.append("fallback")
-        for centre, side in located:
-            for g in _decode_region(decoder, gray, centre, side + 16.0, variants=True):
+        for centre, half in fallback_regions(located, found, module_px_hint):
+            for g in _decode_region(decoder, gray, centre, half, variants=True):
                 if not _near_any(_centre(g.corners_px), found, 0.5 * _side_px(g.corners_px)):
                     found.append(g)
     return found, passes
+
+
+def _finder_centres(code: RawCode) -> list[Point]:
+    """Where the three finder patterns of `code` lie: 3.5 modules in from its TL, TR and BL
+    corners along both edges (BR has none; zxing extrapolates that corner)."""
+    tl, tr, br, bl = code.corners_px
+    k = 3.5 / max(code.modules, QR_MODULES_V1)
+    return [(c[0] + k * (a[0] - c[0]) + k * (b[0] - c[0]), c[1] + k * (a[1] - c[1]) + k * (b[1] - c[1]))
+            for c, a, b in ((tl, tr, bl), (tr, tl, br), (bl, br, tl))]
+
+
+def fallback_regions(located: Sequence[RawCode], found: Sequence[FoundCode],
+                     module_px_hint: float | None = None) -> list[tuple[Point, float]]:
+    """(centre, half-width) of the regions the fallback passes decode for the symbols that
+    were `located` but not decoded, given the codes `found` in the frame.
+
+    A located symbol gets the region about its centre, half as wide as its side plus 16 px.
+    One more than `MAX_LOCATED_SIDE_RATIO` times the typical side (the median of the codes
+    found; without any, a version-1 symbol at `module_px_hint`) is three finder patterns of
+    different symbols taken for one (zxing groups any three that make a right angle): then
+    each of its finders gets a region of half-width twice the typical side plus 16 px (a
+    finder lies anywhere on its own symbol), unless a code found already holds that finder.
+    On a hard 4K pan (`benchmarks/indep_frames.py`) such groupings spanned 4–9 tag sides; a
+    region about the whole took up to 200 ms with the variants, and the tags it read lay by
+    one of the finders: the finders' regions read as many (69 against 68 sightings) in
+    ~40 ms a frame less at worst.
+    """
+    sides = sorted(_side_px(f.corners_px) for f in found)
+    typical = sides[len(sides) // 2] if sides else \
+        (QR_MODULES_V1 * module_px_hint if module_px_hint else None)
+    regions: list[tuple[Point, float]] = []
+    for code in located:
+        side = max(_side_px(code.corners_px), 8.0)
+        if typical is None or side <= MAX_LOCATED_SIDE_RATIO * typical:
+            regions.append((_centre(code.corners_px), side + 16.0))
+            continue
+        for finder in _finder_centres(code):
+            if _near_any(finder, found, 0.75 * typical) or \
+                    any(math.dist(finder, c) < 0.5 * typical for c, _ in regions):
+                continue
+            regions.append((finder, 2.0 * typical + 16.0))
+    return regions
 
 
 def downscaled(gray: np.ndarray, factor: float) -> np.ndarray:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from scanner.decode import DecodeConfig, PyzbarDecoder, find_tags
+from scanner.decode import DecodeConfig, FoundCode, PyzbarDecoder, fallback_regions, find_tags
 from scanner.errors import BadImage, DecoderUnavailable
 from scanner.model import RawCode
 from scanner.pipeline import Pipeline, PipelineConfig, to_gray
@@ -116,6 +116,58 @@ def test_fallback_preprocessing_only_where_located() -> None:
     assert [(c.text, c.pass_name) for c in codes] == [("SB-1", "adaptive")]
     codes, passes = find_tags(gray, _BinaryOnlyDecoder(), DecodeConfig(downscale=1, fallback=False))
     assert codes == [] and passes == ["full"]
+
+
+def _square(x0: float, y0: float, side: float) -> tuple:
+    return (x0, y0), (x0 + side, y0), (x0 + side, y0 + side), (x0, y0 + side)
+
+
+# A located 800 px "symbol" with 25 modules: its finders lie 112 px in from TL, TR and BL.
+JUNK = RawCode("", _square(100.0, 100.0, 800.0), False, 25)
+FOUND_AT_TR = FoundCode("SB-1", _square(738.0, 162.0, 100.0), "full", 25)  # holds the TR finder (788, 212)
+
+
+@pytest.mark.parametrize("located,found,hint,expected", [
+    # a symbol of a plausible size: the region about it
+    ([RawCode("", _square(425.0, 425.0, 150.0), False, 25)], [FOUND_AT_TR], None, [((500.0, 500.0), 166.0)]),
+    # 8 times the size of the code read: three finders of other symbols; the one a code holds is skipped
+    ([JUNK], [FOUND_AT_TR], None, [((212.0, 212.0), 216.0), ((212.0, 788.0), 216.0)]),
+    # nothing read: the typical side is a version-1 symbol at the module hint (84 px)
+    ([JUNK], [], 4.0, [((212.0, 212.0), 184.0), ((788.0, 212.0), 184.0), ((212.0, 788.0), 184.0)]),
+    # nothing to compare with: the whole located symbol, as it is
+    ([JUNK], [], None, [((500.0, 500.0), 816.0)]),
+])
+def test_fallback_regions(located, found, hint, expected) -> None:
+    got = fallback_regions(located, found, hint)
+    assert len(got) == len(expected)
+    for (centre, half), (want_centre, want_half) in zip(got, expected):
+        assert math.dist(centre, want_centre) < 1e-6 and half == pytest.approx(want_half)
+
+
+class _GroupingDecoder:
+    """A fake that, on the whole frame, reads one symbol and locates one three times as wide
+    as the frame's symbols (finders of several symbols grouped), and reads nothing in regions."""
+
+    name = "fake"
+
+    def __init__(self) -> None:
+        self.shapes: list[tuple[int, int]] = []
+
+    def decode(self, gray: np.ndarray) -> list[RawCode]:
+        self.shapes.append(gray.shape[:2])
+        if gray.shape[1] < 1000:
+            return []
+        return [RawCode("SB-1", FOUND_AT_TR.corners_px, True, 25), JUNK]
+
+
+def test_a_located_symbol_far_larger_than_the_frame_s_is_retried_at_its_finders_only() -> None:
+    decoder = _GroupingDecoder()
+    codes, passes = find_tags(background(1200, 1000, seed=1), decoder, DecodeConfig(downscale=1))
+    assert passes == ["full", "fallback"] and [c.text for c in codes] == ["SB-1"]
+    regions = decoder.shapes[1:]
+    # the two finders SB-1 does not hold, each as it is and in the 3 preprocessed variants;
+    # never the 1632 px square about the whole
+    assert len(regions) == 2 * 4 and max(max(s) for s in regions) <= 2 * 216 + 1
 
 
 def test_pyzbar_missing_gives_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
