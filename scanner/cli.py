@@ -53,10 +53,11 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
                    help="where candidate rings come from: hough (the paper's HoughCircles about each tag), contours "
                         "(round holes in dark strokes, once per frame), both (contours, then Hough where they find "
                         "nothing); default: both for detect without --fast, contours otherwise")
+    cli_run.add_ring_threshold_option(p)
 
 
 def config_from_args(args: argparse.Namespace, thorough: bool = False) -> PipelineConfig:
-    from scanner.rings import RingConfig
+    from scanner.rings import RingConfig, with_threshold
 
     if args.camera_calibration is not None:
         from scanner.calibration_io import read_calibration
@@ -69,7 +70,11 @@ def config_from_args(args: argparse.Namespace, thorough: bool = False) -> Pipeli
             raise BadParameter(f"camera options: {exc}") from None
     return PipelineConfig(tau_px=args.tau_px, tau_m=args.tau_m, tag_size_m=args.tag_size_m,
                           id_pattern=args.id_pattern, neighbours_k=args.neighbours_k,
-                          decode=DecodeConfig(thorough=thorough), rings=RingConfig(enabled=not args.no_rings, detector=args.ring_detector or ("both" if thorough else "contours")),
+                          decode=DecodeConfig(thorough=thorough),
+                          rings=with_threshold(RingConfig(enabled=not args.no_rings,
+                                                          detector=args.ring_detector or ("both" if thorough
+                                                                                          else "contours")),
+                                               args.ring_threshold_sides),
                           camera=camera, readout_s=args.readout_ms / 1000.0)
 
 

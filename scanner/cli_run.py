@@ -19,6 +19,7 @@ from typing import Any
 
 from scanner.daemon_config import CoreConfig, DaemonConfig, MavlinkConfig, OutputConfig, UploadConfig, VideoConfig
 from scanner.errors import BadParameter
+from scanner.rings import DEFAULT_RING_THRESHOLD_SIDES
 
 # Loopback only: listening on every interface (udpin://0.0.0.0:14550) lets any host on the network
 # send telemetry, so it must be asked for.
@@ -88,7 +89,17 @@ def add_core_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--id-pattern", default=d.id_pattern, help=f"accepted product IDs (default {d.id_pattern})")
     p.add_argument("--hfov-deg", type=float, default=d.hfov_deg,
                    help=f"camera horizontal field of view (default {d.hfov_deg})")
+    add_ring_threshold_option(p)
     add_calibration_option(p)
+
+
+def add_ring_threshold_option(p: argparse.ArgumentParser) -> None:
+    """`--ring-threshold-sides`, the same on `detect`, `frames` and `run`."""
+    p.add_argument("--ring-threshold-sides", type=float, default=DEFAULT_RING_THRESHOLD_SIDES, metavar="SIDES",
+                   help=f"Algorithm 2's threshold: a ring marker beside a tag is its own within this many tag sides "
+                        f"of its centre, the nearest first (default {DEFAULT_RING_THRESHOLD_SIDES:g}); lower it to how "
+                        "far the site sticks its markers, so that a tag beside an unread neighbour is not given the "
+                        "neighbour's marker")
 
 
 def add_calibration_option(p: argparse.ArgumentParser) -> None:
@@ -126,7 +137,8 @@ def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:
                             flush_timeout_s=args.flush_timeout_s),
         core=CoreConfig(tag_size_m=args.tag_size_m, tag_height_m=args.tag_height_m, tau_px=args.tau_px,
                         tau_m=args.tau_m, id_pattern=args.id_pattern, hfov_deg=args.hfov_deg,
-                        calibration=calibration, readout_s=args.readout_ms / 1000.0),
+                        calibration=calibration, readout_s=args.readout_ms / 1000.0,
+                        ring_threshold_sides=args.ring_threshold_sides),
         flight_log_path=args.flight_log,
     )
 

@@ -25,6 +25,7 @@ from scanner.direction import DEFAULT_TAU_PX
 from scanner.errors import BadParameter
 from scanner.mavlink_io import pymavlink_address
 from scanner.payload import DEFAULT_ID_PATTERN
+from scanner.rings import DEFAULT_RING_THRESHOLD_SIDES
 from scanner.upload import check_upload_url
 from yardcore.camera import DEFAULT_HFOV_DEG, CameraModel, TagSpec
 
@@ -135,6 +136,8 @@ class CoreConfig:
     # distortion replace `hfov_deg`, and measured points are undistorted. None: the pinhole.
     calibration: CameraModel | None = None
     readout_s: float = 0.0  # rolling shutter readout, first row to last (0: a global shutter)
+    # Algorithm 2's threshold: a ring beside a tag within this many tag sides of it is its own.
+    ring_threshold_sides: float = DEFAULT_RING_THRESHOLD_SIDES
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.tag_height_m):
@@ -153,9 +156,11 @@ class CoreConfig:
     def pipeline(self) -> PipelineConfig:
         """The per-frame configuration of the scanner core these options give."""
         from scanner.pipeline import PipelineConfig
+        from scanner.rings import RingConfig, with_threshold
 
         return PipelineConfig(tau_px=self.tau_px, tau_m=self.tau_m, tag_size_m=self.tag_size_m,
-                              id_pattern=self.id_pattern, camera=self.camera(), readout_s=self.readout_s)
+                              id_pattern=self.id_pattern, camera=self.camera(), readout_s=self.readout_s,
+                              rings=with_threshold(RingConfig(), self.ring_threshold_sides))
 
 
 @dataclass(frozen=True)

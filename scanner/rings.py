@@ -37,7 +37,7 @@ position is that ring's centre (for a frame without it, see `scanner.pipeline`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from statistics import median
 from typing import Sequence
 
@@ -52,6 +52,7 @@ RING_RAY_SHARE = 0.6  # the share of rays on which a ring must show: a strap or 
 DETECTORS = ("hough", "contours", "both")
 MIN_HOLE_FILL = 0.6  # a hole's area over its enclosing circle's: a disc seen ≤ 30° off-axis fills 0.87
 MAX_RING_RMS_NARROW = 0.12  # edge-point scatter allowed, as a share of the search half-width
+DEFAULT_RING_THRESHOLD_SIDES = 3.0  # Algorithm 2's association threshold (see the module's docstring)
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,7 @@ class RingConfig:
     min_radius_m: float = 0.07
     max_radius_m: float = 0.15
     search_sides: float = 4.0
-    threshold_sides: float = 3.0
+    threshold_sides: float = DEFAULT_RING_THRESHOLD_SIDES
     radius_tolerance: float = 0.03  # the scale's own error: a 7.0 cm ring may measure 6.9 cm
     work_ring_px: float = 8.0  # the smallest admissible ring's radius where Hough looks beside the tag
     max_refines: int = 8  # candidate circles verified per tag, nearest first (~0.05 ms each, ~0.4 re-centred)
@@ -102,6 +103,16 @@ class RingConfig:
         k = side_px / self.reference_side_px
         return (max(1.0, self.min_dist_px * k), max(1, int(self.min_radius_px * k)),
                 max(2, int(math.ceil(self.max_radius_px * k))), self.assoc_sides * side_px)
+
+
+def with_threshold(config: RingConfig, threshold_sides: float) -> RingConfig:
+    """`config` with Algorithm 2's association threshold at `threshold_sides` tag sides (a
+    site that sticks its markers right beside the labels lowers it, so that a tag next to
+    an unread neighbour is not given that neighbour's marker), the search for candidates
+    widened to reach it if need be. BadParameter unless it is a positive finite number."""
+    if not (math.isfinite(threshold_sides) and threshold_sides > 0):
+        raise BadParameter(f"ring threshold must be a positive number of tag sides, got {threshold_sides!r}")
+    return replace(config, threshold_sides=threshold_sides, search_sides=max(config.search_sides, threshold_sides))
 
 
 def _shrunk(corners: tuple[Point, ...], k: float) -> list[Point]:

@@ -92,6 +92,8 @@ def test_detect_rejects_by_id_pattern(capsys, images) -> None:
     (["detect", "--hfov-deg", "500", "x.png"], "hfov_deg"),
     (["frames", "/nonexistent/folder", "--out", "t.json"], "no such file or folder"),
     (["detect", "--readout-ms", "5000", "x.png"], "rolling shutter readout"),
+    (["detect", "--ring-threshold-sides", "0", "x.png"], "ring threshold"),
+    (["frames", "folder", "--out", "t.json", "--ring-threshold-sides", "nan"], "ring threshold"),
 ])
 def test_bad_options_give_one_line_and_exit_2(capsys, argv, match) -> None:
     rc, _, err = _run(capsys, argv)
@@ -101,21 +103,26 @@ def test_bad_options_give_one_line_and_exit_2(capsys, argv, match) -> None:
 
 # (options, the ring detector and readout they give): the offline `detect` tries Hough where
 # the contours find nothing; the real-time paths take the contours alone.
+# (options, the ring detector, readout and association threshold they give; the search for
+# candidates reaches at least the threshold).
 RING_OPTIONS = [
-    (["detect", "x.png"], "both", 0.0),
-    (["detect", "--fast", "x.png"], "contours", 0.0),
-    (["detect", "--ring-detector", "hough", "x.png"], "hough", 0.0),
-    (["frames", "folder", "--out", "t.json", "--readout-ms", "25"], "contours", 0.025),
+    (["detect", "x.png"], "both", 0.0, 3.0),
+    (["detect", "--fast", "x.png"], "contours", 0.0, 3.0),
+    (["detect", "--ring-detector", "hough", "--ring-threshold-sides", "1.6", "x.png"], "hough", 0.0, 1.6),
+    (["frames", "folder", "--out", "t.json", "--readout-ms", "25"], "contours", 0.025, 3.0),
+    (["frames", "folder", "--out", "t.json", "--ring-threshold-sides", "5"], "contours", 0.0, 5.0),
 ]
 
 
-@pytest.mark.parametrize("argv, detector, readout_s", RING_OPTIONS)
-def test_ring_detector_and_readout_options_reach_the_pipeline(argv, detector, readout_s) -> None:
+@pytest.mark.parametrize("argv, detector, readout_s, threshold_sides", RING_OPTIONS)
+def test_ring_and_readout_options_reach_the_pipeline(argv, detector, readout_s, threshold_sides) -> None:
     from scanner.cli import build_parser, config_from_args
 
     args = build_parser().parse_args(argv)
     config = config_from_args(args, thorough=argv[0] == "detect" and "--fast" not in argv)
     assert config.rings.detector == detector and config.readout_s == readout_s
+    assert config.rings.threshold_sides == threshold_sides
+    assert config.rings.search_sides == max(4.0, threshold_sides)
 
 
 def _write_sweep(folder: Path) -> tuple[list, Path]:
