@@ -101,10 +101,9 @@ def test_bad_options_give_one_line_and_exit_2(capsys, argv, match) -> None:
     assert err.startswith("yard-scan: error:") and match in err and err.count("\n") == 1
 
 
-# (options, the ring detector and readout they give): the offline `detect` tries Hough where
-# the contours find nothing; the real-time paths take the contours alone.
-# (options, the ring detector, readout and association threshold they give; the search for
-# candidates reaches at least the threshold).
+# (options, the ring detector, readout and association threshold they give): the offline
+# `detect` tries Hough where the contours find nothing, the real-time paths take the contours
+# alone, and the search for candidates reaches at least the threshold.
 RING_OPTIONS = [
     (["detect", "x.png"], "both", 0.0, 3.0),
     (["detect", "--fast", "x.png"], "contours", 0.0, 3.0),

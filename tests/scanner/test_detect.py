@@ -145,7 +145,7 @@ def test_fallback_regions(located, found, hint, expected) -> None:
 
 
 class _GroupingDecoder:
-    """A fake that, on the whole frame, reads one symbol and locates one three times as wide
+    """A fake that, on the whole frame, reads one symbol and locates one eight times as wide
     as the frame's symbols (finders of several symbols grouped), and reads nothing in regions."""
 
     name = "fake"
