@@ -362,9 +362,9 @@ def _blank_symbol(work: _Work, tag: Tag) -> None:
     cv2.fillConvexPoly(work.image, np.round(quad * 16).astype(np.int32), int(work.image.max()), cv2.LINE_8, 4)
 
 
-def _narrow_px(tag: Tag, config: RingConfig) -> float:
-    """`refine_ring`'s search half-width about a ring's radius, for rings near `tag`."""
-    return max(3.0, config.refine_narrow_sides * tag.side_px)
+def _narrow_px(side_px: float, config: RingConfig) -> float:
+    """`refine_ring`'s search half-width about a ring's radius, for rings near a tag of `side_px`."""
+    return max(3.0, config.refine_narrow_sides * side_px)
 
 
 def _refined(gray: np.ndarray, start: Point, r_lo: float, r_hi: float, narrow: float) -> Ring | None:
@@ -431,7 +431,7 @@ def _verified_around(gray: np.ndarray, tag: Tag, config: RingConfig, circles: np
     if not ranked:
         return None
     r_lo, r_hi = around_radius_px(tag, config)
-    narrow = _narrow_px(tag, config)
+    narrow = _narrow_px(tag.side_px, config)
     for start in [c.center_px for c in ranked]:
         ring = _refined(gray, start, r_lo, r_hi, narrow)
         if ring is not None and math.dist(ring.center_px, tag.center_px) <= assoc:
@@ -523,7 +523,7 @@ def _expected_ring(gray: np.ndarray, tag: Tag, config: RingConfig, tag_size_m: f
     if expected_px is None or not tag_size_m or not (config.enabled and config.beside):
         return None
     r_lo, r_hi = metric_radius_px(tag, config, tag_size_m)
-    ring = _refined(gray, expected_px, r_lo, r_hi, _narrow_px(tag, config))
+    ring = _refined(gray, expected_px, r_lo, r_hi, _narrow_px(tag.side_px, config))
     if ring is not None and math.dist(ring.center_px, tag.center_px) <= config.threshold_sides * tag.side_px:
         return (ring,)
     return None
@@ -538,7 +538,7 @@ def _centred_ring(gray: np.ndarray, tag: Tag, config: RingConfig) -> tuple[Ring]
     if not config.enabled:
         return None
     r_lo, r_hi = around_radius_px(tag, config)
-    ring = _refined(gray, tag.center_px, r_lo, r_hi, _narrow_px(tag, config))
+    ring = _refined(gray, tag.center_px, r_lo, r_hi, _narrow_px(tag.side_px, config))
     if ring is not None and math.dist(ring.center_px, tag.center_px) <= config.assoc_sides * tag.side_px:
         return (ring,)
     return None
@@ -660,7 +660,7 @@ class _Verifier:
         self.gray, self.circles, self.config, self.recentre = gray, circles, config, recentre
         self.r_lo = min((lo for lo, _ in ranges), default=0.0)
         self.r_hi = max((hi for _, hi in ranges), default=0.0)
-        self.narrow = max(3.0, config.refine_narrow_sides * side_px)
+        self.narrow = _narrow_px(side_px, config)
         self._done: dict[int, Ring | None] = {}
 
     def _ring(self, j: int) -> Ring | None:
