@@ -14,7 +14,8 @@ On every frame, in the same process, interleaved frame by frame:
 * the scanner's real-time path, configured as `yard-scan detect --fast` configures it;
 * the scanner's default offline path, as `yard-scan detect` (a whole-frame pass as well);
 * video: the daemon's `Pipeline` (`CoreConfig().pipeline()`, tracking on) fed consecutive
-  frames of a slow pan over one scene of each kind, with the bare calls on the same frames.
+  frames of a slow pan over one scene of each kind, whole frames and `--scan-bands 4` side by
+  side, with the bare calls on the same frames.
 
 Every method gets the same grey uint8 frame (the grey conversion is outside the timing; our
 renders are BGR and converted once). OpenCV on one thread (`cv2.setNumThreads(1)`). Prints
@@ -60,6 +61,7 @@ TARGET_HARD_GAIN = 3.0
 RING_MATCH_SIDES = 0.25  # a found ring is the drawn one if its centre is this close (tag sides)
 RENDER_CONDITIONS = ("outdoor", "glare", "blur", "low-light", "shadows", "jpeg", "rain", "noise")
 VIDEO_SPEED_M_S = 3.0
+VIDEO_BANDS = 4  # the banded video mode: one band of four decoded in full per frame
 FPS = 30.0
 
 
@@ -290,7 +292,9 @@ LABELS = {
     "offline": "scanner offline path (`detect`)",
     "realtime-no-rings": "for reference: real-time path without rings (`detect --fast --no-rings`)",
     "video": "scanner video mode (daemon `Pipeline`, tracking)",
+    "video-banded": f"scanner video mode, `--scan-bands {VIDEO_BANDS}`",
 }
+VIDEO_METHODS = ("video", "video-banded")
 
 
 def run_stills(samples: list[Sample], repeats: int) -> dict[str, Score]:
@@ -314,23 +318,27 @@ def run_stills(samples: list[Sample], repeats: int) -> dict[str, Score]:
 
 
 def run_video(samples: list[Sample], passes: int) -> dict[str, Score]:
-    """The daemon's pipeline over consecutive frames (a fresh one per pass), the bare calls beside it."""
-    scores = {m: Score(scanner=m == "video") for m in ("bare-default", "bare-fast", "video")}
+    """The daemon's pipeline over consecutive frames (a fresh one per pass), whole-frame and
+    banded interleaved frame by frame, the bare calls beside them."""
+    scores = {m: Score(scanner=m in VIDEO_METHODS) for m in ("bare-default", "bare-fast", *VIDEO_METHODS)}
     fns = {"bare-default": bare({}), "bare-fast": bare(fast_options())}
     for rep in range(passes):
-        pipe = Pipeline(CoreConfig(tag_size_m=indep_frames.TAG_SIZE_M).pipeline())
+        pipes = {m: Pipeline(CoreConfig(tag_size_m=indep_frames.TAG_SIZE_M,
+                                        scan_bands=VIDEO_BANDS if m == "video-banded" else 1).pipeline())
+                 for m in VIDEO_METHODS}
 
-        def video(gray: np.ndarray, k: int) -> list[Read]:
-            r = pipe.process_frame(gray, ScanPose(heading_deg=0.0), k, k / FPS)
+        def video(m: str, gray: np.ndarray, k: int) -> list[Read]:
+            r = pipes[m].process_frame(gray, ScanPose(heading_deg=0.0), k, k / FPS)
             if rep == 0:
-                scores["video"].count_passes(tuple(r.decode_passes))
+                scores[m].count_passes(tuple(r.decode_passes))
             return [Read(d.id, d.tag.center_px, None if d.ring is None else d.ring.center_px) for d in r.detections]
 
         for k, s in enumerate(samples):
-            reads, wall, cpu = timed(lambda g: video(g, k), s.gray)
-            scores["video"].time(wall, cpu)
-            if rep == 0:
-                scores["video"].add(s, reads)
+            for m in VIDEO_METHODS:
+                reads, wall, cpu = timed(lambda g: video(m, g, k), s.gray)
+                scores[m].time(wall, cpu)
+                if rep == 0:
+                    scores[m].add(s, reads)
             if rep == 0:  # the bare calls are stateless: one pass
                 for m, fn in fns.items():
                     reads, wall, cpu = timed(fn, s.gray)
@@ -398,16 +406,18 @@ def verdicts(out: Report, stills: dict[str, dict[str, Score]], video: dict[str, 
             out.print(f"- {name}: real-time path ≤ {TARGET_RATIO}× {LABELS[ref_name]} with the same recall — "
                       f"{ratio:.2f}×, recall {rt.read} vs {ref.read} of {rt.drawn}: **{'met' if ok else 'not met'}**")
     for name, r in video.items():
-        v = r["video"]
-        med, p95 = v.ms("cpu"), v.ms("cpu", 95)
-        out.print(f"- {name} pan: ≤ {TARGET_VIDEO_MS} ms per 4K frame on one core in video — CPU median {med:.1f} ms "
-                  f"(**{'met' if med <= TARGET_VIDEO_MS else 'not met'}**), p95 {p95:.1f} ms "
-                  f"(**{'met' if p95 <= TARGET_VIDEO_MS else 'not met'}**); wall median {v.ms('wall'):.1f} ms")
+        for m in VIDEO_METHODS:
+            v = r[m]
+            med, p95 = v.ms("cpu"), v.ms("cpu", 95)
+            out.print(f"- {name} pan, {LABELS[m]}: ≤ {TARGET_VIDEO_MS} ms per 4K frame on one core in video — CPU "
+                      f"median {med:.1f} ms (**{'met' if med <= TARGET_VIDEO_MS else 'not met'}**), p95 {p95:.1f} ms "
+                      f"(**{'met' if p95 <= TARGET_VIDEO_MS else 'not met'}**); wall median {v.ms('wall'):.1f} ms; "
+                      f"sightings {v.read} of {v.drawn}")
     hard_sets = [(n, r) for n, r in stills.items() if "hard" in n] + [(n + " pan", r) for n, r in video.items()
                                                                       if "hard" in n]
     for name, r in hard_sets:
         ref = r["bare-default"]
-        for m in ("realtime", "offline", "video"):
+        for m in ("realtime", "offline", *VIDEO_METHODS):
             if m not in r:
                 continue
             s = r[m]
@@ -516,8 +526,11 @@ def main() -> int:
         (f"Video: {args.video_frames} consecutive frames per pan at {VIDEO_SPEED_M_S:g} m/s, {FPS:g} fps: our renders "
          "(`outdoor`, heading 30°) and one scene of each independent set panned (frame-fixed lighting and glare, new "
          "noise and JPEG per frame). The daemon's pipeline (`CoreConfig(tag_size_m=0.2).pipeline()`, tracking on), "
-         f"fed every frame in order, {video_passes} pass(es) with a fresh pipeline, recall from the first; the bare "
-         "calls once per frame beside it. Recall counts sightings (a tag in n frames counts n times).")
+         f"fed every frame in order, and the same with `scan_bands={VIDEO_BANDS}` (`--scan-bands`: one band of the "
+         "frame and the strips along the edges the view moves towards decoded in full per frame, tracking "
+         "elsewhere), interleaved frame by frame, "
+         f"{video_passes} pass(es) with fresh pipelines, recall from the first; the bare "
+         "calls once per frame beside them. Recall counts sightings (a tag in n frames counts n times).")
         if pans else "Video mode skipped (`--no-video`).",
         "Real camera photos are not available on this machine (no internet access): every frame is synthetic.",
         tree,
@@ -537,9 +550,9 @@ def main() -> int:
         out.print()
         out.print(f"Video (slow pan, {args.video_frames} frames per set):")
         out.print()
-        table(out, list(video), video, ("bare-default", "bare-fast", "video"),
-              {("video", "ms / f"): f"≤ {TARGET_VIDEO_MS} ms per 4K frame on one core",
-               ("video", "recall"): "indep-hard ≥ 3× bare's"})
+        table(out, list(video), video, ("bare-default", "bare-fast", *VIDEO_METHODS),
+              {**{(m, "ms / f"): f"≤ {TARGET_VIDEO_MS} ms per 4K frame on one core" for m in VIDEO_METHODS},
+               **{(m, "recall"): "indep-hard ≥ 3× bare's" for m in VIDEO_METHODS}})
     verdicts(out, stills, video)
     out.print()
     for name, r in {**stills, **{k + " pan": v for k, v in video.items()}}.items():
@@ -568,9 +581,10 @@ def main() -> int:
     out.print("- renders, tags read per condition (bare zxing-cpp / real-time / offline of drawn): "
               + ", ".join(per_cond))
     for name, r in video.items():
-        v = r["video"]
+        v, b = r["video"], r["video-banded"]
         out.print(f"- {name} pan: distinct tags read {len(v.unique_read)}/{len(v.unique_drawn)} by the video mode, "
-                  f"{len(r['bare-default'].unique_read)} by bare zxing-cpp (default options)")
+                  f"{len(b.unique_read)} banded, {len(r['bare-default'].unique_read)} by bare zxing-cpp (default "
+                  "options)")
     out.print(f"- whole run {time.perf_counter() - t_start:.0f} s")
     out.write()
     return 0

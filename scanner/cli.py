@@ -56,7 +56,7 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
     cli_run.add_ring_threshold_option(p)
 
 
-def config_from_args(args: argparse.Namespace, thorough: bool = False) -> PipelineConfig:
+def config_from_args(args: argparse.Namespace, thorough: bool = False, scan_bands: int = 1) -> PipelineConfig:
     from scanner.rings import RingConfig, with_threshold
 
     if args.camera_calibration is not None:
@@ -75,7 +75,8 @@ def config_from_args(args: argparse.Namespace, thorough: bool = False) -> Pipeli
                                                           detector=args.ring_detector or ("both" if thorough
                                                                                           else "contours")),
                                                args.ring_threshold_sides),
-                          camera=camera, readout_s=args.readout_ms / 1000.0)
+                          camera=camera, readout_s=args.readout_ms / 1000.0,
+                          scan_bands=scan_bands)
 
 
 def _detection_json(d: Detection) -> dict:
@@ -127,7 +128,7 @@ def cmd_frames(args: argparse.Namespace) -> int:
     from scanner.twin import build_twin, twin_parameters
     from scanner.twin_io import write_twin
 
-    config = config_from_args(args)
+    config = config_from_args(args, scan_bands=args.scan_bands)
     pipeline = Pipeline(config, make_decoder(args.decoder))
     source = FrameSource(args.source, fps=args.fps)
     poses = read_pose_csv(args.poses, args.pose_max_gap_s) if args.poses else None
@@ -180,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"flag products with trust below this for a person to check (default {VERIFY_BELOW})")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_common_options(p)
+    cli_run.add_scan_bands_option(p)
     p.set_defaults(func=cmd_frames)
 
     cli_run.add_parser(sub)

@@ -91,6 +91,7 @@ def add_core_options(p: argparse.ArgumentParser) -> None:
                    help=f"camera horizontal field of view (default {d.hfov_deg})")
     add_ring_threshold_option(p)
     add_calibration_option(p)
+    add_scan_bands_option(p)
 
 
 def add_ring_threshold_option(p: argparse.ArgumentParser) -> None:
@@ -100,6 +101,16 @@ def add_ring_threshold_option(p: argparse.ArgumentParser) -> None:
                         f"of its centre, the nearest first (default {DEFAULT_RING_THRESHOLD_SIDES:g}); lower it to how "
                         "far the site sticks its markers, so that a tag beside an unread neighbour is not given the "
                         "neighbour's marker")
+
+
+def add_scan_bands_option(p: argparse.ArgumentParser) -> None:
+    """`--scan-bands`, the same on `frames` and `run` (video: frames in order, tracking on)."""
+    p.add_argument("--scan-bands", type=int, default=1, metavar="N",
+                   help="decode each frame in full only in one of N bands across its longer side, in turn, and "
+                        "along the edges the view moves towards, and read the tags already found where their "
+                        "motion puts them (default 1: the whole frame every frame). A tag put down mid-view is "
+                        "found within N frames and one lost to blur or glare is read less often; 4 took 40 %% "
+                        "less time a frame on sparse tags and none on dense ones: see docs/scanner.md")
 
 
 def add_calibration_option(p: argparse.ArgumentParser) -> None:
@@ -138,7 +149,7 @@ def daemon_config_from_args(args: argparse.Namespace) -> DaemonConfig:
         core=CoreConfig(tag_size_m=args.tag_size_m, tag_height_m=args.tag_height_m, tau_px=args.tau_px,
                         tau_m=args.tau_m, id_pattern=args.id_pattern, hfov_deg=args.hfov_deg,
                         calibration=calibration, readout_s=args.readout_ms / 1000.0,
-                        ring_threshold_sides=args.ring_threshold_sides),
+                        ring_threshold_sides=args.ring_threshold_sides, scan_bands=args.scan_bands),
         flight_log_path=args.flight_log,
     )
 

@@ -138,6 +138,8 @@ class CoreConfig:
     readout_s: float = 0.0  # rolling shutter readout, first row to last (0: a global shutter)
     # Algorithm 2's threshold: a ring beside a tag within this many tag sides of it is its own.
     ring_threshold_sides: float = DEFAULT_RING_THRESHOLD_SIDES
+    # Decode each frame in full in one of this many bands in turn, tracking the rest (1: all).
+    scan_bands: int = 1
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.tag_height_m):
@@ -160,7 +162,8 @@ class CoreConfig:
 
         return PipelineConfig(tau_px=self.tau_px, tau_m=self.tau_m, tag_size_m=self.tag_size_m,
                               id_pattern=self.id_pattern, camera=self.camera(), readout_s=self.readout_s,
-                              rings=with_threshold(RingConfig(), self.ring_threshold_sides))
+                              rings=with_threshold(RingConfig(), self.ring_threshold_sides),
+                              scan_bands=self.scan_bands)
 
 
 @dataclass(frozen=True)

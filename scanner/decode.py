@@ -419,19 +419,35 @@ def grown_box(box: Box, share: float, shape: tuple[int, ...]) -> Box:
     return max(0, x0 - g), max(0, y0 - g), min(shape[1], x1 + g), min(shape[0], y1 + g)
 
 
-def decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], pass_name: str) -> list[FoundCode]:
-    """Valid codes in full-resolution views of `gray` (e.g. where tracked tags should be)."""
-    out = []
-    for x0, y0, x1, y1 in boxes:
-        out += [FoundCode(c.text, _shift(c.corners_px, x0, y0), pass_name, c.modules)
-                for c in decoder.decode(gray[y0:y1, x0:x1]) if c.valid]
+def decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], pass_name: str,
+                 as_candidates: bool = False, half: np.ndarray | None = None) -> list[FoundCode]:
+    """Valid codes in `boxes` of `gray` (e.g. where tracked tags should be): each box as one
+    full-resolution view; `as_candidates`, as `find_tags` reads its candidate boxes (on the
+    2× copy `half` first where given, a grown box and the global binariser where a symbol
+    is located but not read). One code per payload."""
+    out: list[FoundCode] = []
+    if not as_candidates:
+        for x0, y0, x1, y1 in boxes:
+            out += [FoundCode(c.text, _shift(c.corners_px, x0, y0), pass_name, c.modules)
+                    for c in decoder.decode(gray[y0:y1, x0:x1]) if c.valid]
+        return out
+
+    def absorb(codes: list[RawCode], _scale: float, _pass_name: str) -> None:
+        seen = {f.text for f in out}
+        for c in codes:
+            if c.valid and c.text not in seen:
+                seen.add(c.text)
+                out.append(FoundCode(c.text, c.corners_px, pass_name, c.modules))
+
+    _decode_boxes(gray, decoder, boxes, half, absorb)
     return out
 
 
 def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeConfig(),
               module_px_hint: float | None = None,
               small: np.ndarray | None = None,
-              quarter: np.ndarray | None = None) -> tuple[list[FoundCode], list[str]]:
+              quarter: np.ndarray | None = None,
+              frame_width_px: int | None = None) -> tuple[list[FoundCode], list[str]]:
     """All QR symbols in the full-resolution grey `gray`, with full-resolution corners.
 
     With `uses_candidates(...)` (frames ≥ 1280 px wide, automatic scale), zxing reads only
@@ -440,12 +456,14 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
     whole frames at `decode_factor(...)` ("downscale2", "downscale1.5" or "full"). `small`
     may carry the frame downscaled 2× (or by `decode_factor(...)` without candidates),
     `quarter` the frame at 1/4 scale. In every mode, a frame where nothing decoded gets a
-    whole-frame pass (`full_res_if_empty`). Returns the codes (deduplicated by position)
-    and the names of the passes that ran.
+    whole-frame pass (`full_res_if_empty`). `frame_width_px`, for `gray` a part of a frame:
+    the frame's width, which picks the mode and scale as for the whole frame. Returns the
+    codes (deduplicated by position) and the names of the passes that ran.
     """
     h, w = gray.shape[:2]
-    roi_mode = uses_candidates(w, config)
-    factor = 1.0 if roi_mode else decode_factor(w, config, module_px_hint)
+    mode_w = frame_width_px or w
+    roi_mode = uses_candidates(mode_w, config)
+    factor = 1.0 if roi_mode else decode_factor(mode_w, config, module_px_hint)
     passes: list[str] = []
     found: list[FoundCode] = []
     located: list[RawCode] = []  # symbols seen but not decoded, full-resolution corners
@@ -476,7 +494,7 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
             # scale; without a hint at full resolution, as the boxes would have been (the 2×
             # copy loses symbols below ~6 px/module).
             roi_mode = False
-            factor = 1.0 if module_px_hint is None else decode_factor(w, replace(config, candidates=False),
+            factor = 1.0 if module_px_hint is None else decode_factor(mode_w, replace(config, candidates=False),
                                                                       module_px_hint)
             if small is not None and small.shape[1] != round(w / factor):
                 small = None
@@ -500,6 +518,24 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
                 if not _near_any(_centre(g.corners_px), found, 0.5 * _side_px(g.corners_px)):
                     found.append(g)
     return found, passes
+
+
+def find_tags_in(gray: np.ndarray, decoder: Decoder, region: Box, config: DecodeConfig = DecodeConfig(),
+                 module_px_hint: float | None = None, small: np.ndarray | None = None,
+                 quarter: np.ndarray | None = None) -> tuple[list[FoundCode], list[str]]:
+    """`find_tags` on the part `region` (x0, y0, x1, y1) of `gray`, read as the whole frame
+    would be (the same mode and scale), corners in `gray`'s pixels.
+
+    `small` and `quarter` are the whole frame's 1/2 and 1/4 copies; their parts are used
+    where the region's corner falls on their pixels (x0 and y0 multiples of 4), else the
+    region's own copies are made."""
+    x0, y0, x1, y1 = region
+    aligned = x0 % 4 == 0 and y0 % 4 == 0
+    part_small = small[y0 // 2:y1 // 2, x0 // 2:x1 // 2] if small is not None and aligned else None
+    part_quarter = quarter[y0 // 4:y1 // 4, x0 // 4:x1 // 4] if quarter is not None and aligned else None
+    found, passes = find_tags(gray[y0:y1, x0:x1], decoder, config, module_px_hint, part_small, part_quarter,
+                              gray.shape[1])
+    return [replace(f, corners_px=_shift(f.corners_px, x0, y0)) for f in found], passes
 
 
 def _finder_centres(code: RawCode) -> list[Point]:

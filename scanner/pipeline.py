@@ -18,7 +18,8 @@ say at the image edge, places the product there: Algorithm 2's "synthetic placeh
 position", in place of the QR centre a third of a metre away), which products showed no
 ring in full view (they are not searched beside any more), the last frame's tags
 (`tracking`: a tag read there but not found now by the per-frame decode is looked for where
-the frame motion puts it), and for a rolling shutter the last frame's tag centres and image
+the frame motion puts it; banded, also the tags missed for a few frames, the last motion
+and the next band), and for a rolling shutter the last frame's tag centres and image
 velocity.
 """
 
@@ -34,6 +35,7 @@ import cv2
 import numpy as np
 
 from scanner.decode import (
+    Box,
     DecodeConfig,
     Decoder,
     FoundCode,
@@ -41,7 +43,9 @@ from scanner.decode import (
     decode_boxes,
     decode_factor,
     downscaled,
+    factor_ok,
     find_tags,
+    find_tags_in,
     refine_code,
     tag_geometry,
     uses_candidates,
@@ -74,7 +78,7 @@ from scanner.rings import (
     ring_offset_sides,
 )
 from scanner.shutter import deskew_px, image_velocity_px_s, row_times_s
-from scanner.tracking import Track, predicted_boxes
+from scanner.tracking import Track, coasted, entry_strips, frame_motion_px, predicted_boxes, search_band
 from scanner.undistort import frame_camera, remap_detections, undistort_detections, undistort_px
 from yardcore.camera import CameraModel
 from yardcore.geodesy import offset_to_latlon
@@ -94,6 +98,9 @@ NO_RING_SIGHTINGS = 3
 # old, and reuses the last one measured for as long (for a frame whose tags the last frame
 # did not see): beyond it the vehicle may have turned.
 MAX_VELOCITY_AGE_S = 0.5
+# A band's overlap with the next, beyond the largest tag side tracked: a symbol's extent
+# (its side, rotated: up to 1.41 sides) and quiet zone, halved, fit within it.
+BAND_SLACK_PX = 16
 
 
 @dataclass(frozen=True)
@@ -107,7 +114,10 @@ class PipelineConfig:
     with a calibration (`CameraModel.is_pinhole` False: distortion, principal point or fy/fx
     of its own) also has every measured point undistorted before any geometry. `readout_s`
     is a rolling shutter's readout time (first row to last; 0: a global shutter): with frame
-    times, every measured point is moved to where it lay at the frame's time.
+    times, every measured point is moved to where it lay at the frame's time. With
+    `scan_bands` > 1 (video, with `decode.track`) each frame is decoded in full in one of
+    that many bands across its longer side in turn and along the edges the view moves
+    towards, and tracking reads the tags found before everywhere else (`_search_regions`).
     """
 
     tau_px: float = DEFAULT_TAU_PX
@@ -119,8 +129,11 @@ class PipelineConfig:
     rings: RingConfig = field(default_factory=RingConfig)
     camera: CameraModel | None = None
     readout_s: float = 0.0
+    scan_bands: int = 1
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.scan_bands, int) and not isinstance(self.scan_bands, bool) and self.scan_bands >= 1):
+            raise BadParameter(f"scan bands must be a whole number ≥ 1, got {self.scan_bands!r}")
         if not (math.isfinite(self.readout_s) and 0 <= self.readout_s < 1):
             raise BadParameter(f"rolling shutter readout must be 0 to 1000 ms, got {self.readout_s * 1000:g} ms")
         if not self.tau_px > 0:
@@ -263,6 +276,9 @@ class Pipeline:
         # with its time, and the last image velocity measured.
         self._last_centres: tuple[float, dict[str, Point]] | None = None
         self._last_velocity: tuple[float, Point] | None = None
+        # The image motion of the tags between the last two frames, and the next band to search.
+        self._motion_px: Point | None = None
+        self._band_index = 0
 
     def process_frame(self, frame: object, pose: Pose | None = None, frame_index: int = 0,
                       t_s: float | None = None) -> FrameResult:
@@ -287,10 +303,24 @@ class Pipeline:
         else:
             factor = decode_factor(w, cfg.decode, self.module_px_hint)
             small = downscaled(gray, factor) if factor > 1 else None
-        codes, passes = find_tags(gray, self.decoder, replace(cfg.decode, refine=False), self.module_px_hint, small,
-                                  quarter)
+        regions = self._search_regions(w, h)
+        whole = replace(cfg.decode, refine=False)
+        if regions is None:
+            codes, passes = find_tags(gray, self.decoder, whole, self.module_px_hint, small, quarter)
+        else:
+            # A band without tags is common: only a frame where neither the regions nor tracking
+            # read anything gets the whole-frame passes.
+            codes, passes = [], ["band"]
+            for region in regions:
+                more, names = find_tags_in(gray, self.decoder, region, replace(whole, full_res_if_empty=False),
+                                           self.module_px_hint, small, quarter)
+                codes += [c for c in more if not _read_before(c, codes)]
+                passes += [n for n in names if n not in passes]
         if cfg.decode.track and self.tracks:
-            codes, passes = self._tracked(gray, codes, passes)
+            codes, passes = self._tracked(gray, codes, passes, small)
+        if regions is not None and not codes:
+            codes, more = find_tags(gray, self.decoder, whole, self.module_px_hint, small, quarter)
+            passes += more
         accepted: list[FoundCode] = []
         rejected: list[Rejected] = []
         for code in codes:
@@ -357,8 +387,26 @@ class Pipeline:
         min_module_px = min((d.tag.module_px for d in raw), default=None)
         if min_module_px is not None:
             self.module_px_hint = min_module_px
-        self.tracks = tuple(Track(d.id, d.tag.center_px, d.tag.side_px) for d in raw)
+        self._motion_px = frame_motion_px(self.tracks, {d.id: d.tag.center_px for d in raw})
+        read = tuple(Track(d.id, d.tag.center_px, d.tag.side_px) for d in raw)
+        self.tracks = coasted(self.tracks, read, self._motion_px, cfg.scan_bands, w, h) if cfg.scan_bands > 1 else read
         return result
+
+    def _search_regions(self, width_px: int, height_px: int) -> list[Box] | None:
+        """The parts of this frame to decode in full, or None for all of it: with `scan_bands`
+        > 1, while the last frame had tags and their motion since the frame before is known
+        (tracking reads them where that motion puts them), one band in turn and the strips
+        where new tags come into view; else the whole frame, and the bands start again."""
+        cfg = self.config
+        if cfg.scan_bands <= 1 or not cfg.decode.track or not self.tracks or self._motion_px is None:
+            self._band_index = 0
+            return None
+        side_px = max(t.side_px for t in self.tracks)
+        band = search_band(self._band_index, cfg.scan_bands, width_px, height_px, side_px + BAND_SLACK_PX)
+        self._band_index += 1
+        # A tag just wholly in view lies within its extent (≤ 1.41 sides) plus one frame's motion
+        depth_px = max(abs(v) for v in self._motion_px) + 1.5 * side_px + BAND_SLACK_PX
+        return [band, *entry_strips(self._motion_px, width_px, height_px, depth_px)]
 
     def _to_pinhole(self, raw: Sequence[Detection], width_px: int, height_px: int,
                     t_s: float | None) -> tuple[Detection, ...]:
@@ -482,17 +530,31 @@ class Pipeline:
             if n + 1 >= MIN_RING_SIGHTINGS:
                 self.furthest_ring_sides = max(self.furthest_ring_sides, math.hypot(u, v))
 
-    def _tracked(self, gray: np.ndarray, codes: list[FoundCode], passes: list[str]) -> tuple[list[FoundCode], list[str]]:
-        """`codes` plus the last frame's tags read again where the frame motion puts them."""
+    def _tracked(self, gray: np.ndarray, codes: list[FoundCode], passes: list[str],
+                 small: np.ndarray | None) -> tuple[list[FoundCode], list[str]]:
+        """`codes` plus the last frame's tags read again where the frame motion puts them.
+
+        Banded, tracking reads most of the frame: its boxes are read as candidate boxes are
+        (the 2× copy `small` first, retries where a symbol is located but not read), and a
+        frame whose own pass read none of the tracked tags moves them by the last motion."""
         current = {c.text: tag_geometry(c.corners_px)[0] for c in codes}
-        boxes = predicted_boxes(self.tracks, current, gray.shape[1], gray.shape[0])
+        banded = self.config.scan_bands > 1
+        boxes = predicted_boxes(self.tracks, current, gray.shape[1], gray.shape[0],
+                                self._motion_px if banded else None)
         if not boxes:
             return codes, passes
+        half = small if banded and factor_ok(small, gray.shape[1], self.module_px_hint) else None
         extra: dict[str, FoundCode] = {}
-        for code in decode_boxes(gray, self.decoder, [b for _, b in boxes], "track"):
+        for code in decode_boxes(gray, self.decoder, [b for _, b in boxes], "track", banded, half):
             if code.text not in current:
                 extra.setdefault(code.text, code)
         return codes + list(extra.values()), passes + ["track"]
+
+
+def _read_before(code: FoundCode, codes: Sequence[FoundCode]) -> bool:
+    """Whether `codes` hold `code`'s symbol already (its payload within half a side of it)."""
+    centre, side = tag_geometry(code.corners_px)
+    return any(c.text == code.text and math.dist(centre, tag_geometry(c.corners_px)[0]) < 0.5 * side for c in codes)
 
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)

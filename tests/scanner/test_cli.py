@@ -94,6 +94,7 @@ def test_detect_rejects_by_id_pattern(capsys, images) -> None:
     (["detect", "--readout-ms", "5000", "x.png"], "rolling shutter readout"),
     (["detect", "--ring-threshold-sides", "0", "x.png"], "ring threshold"),
     (["frames", "folder", "--out", "t.json", "--ring-threshold-sides", "nan"], "ring threshold"),
+    (["frames", "folder", "--out", "t.json", "--scan-bands", "0"], "scan bands must be"),
 ])
 def test_bad_options_give_one_line_and_exit_2(capsys, argv, match) -> None:
     rc, _, err = _run(capsys, argv)
@@ -137,12 +138,13 @@ def _write_sweep(folder: Path) -> tuple[list, Path]:
     return drawn, folder.parent / "poses.csv"
 
 
-def test_frames_with_poses_writes_a_georeferenced_twin(capsys, tmp_path) -> None:
+@pytest.mark.parametrize("bands", [[], ["--scan-bands", "3"]])
+def test_frames_with_poses_writes_a_georeferenced_twin(capsys, tmp_path, bands) -> None:
     drawn, poses = _write_sweep(tmp_path / "frames")
     (tmp_path / "frames" / "zz-corrupt.png").write_bytes(b"junk")
     out = tmp_path / "twin.json"
     rc, _, err = _run(capsys, ["frames", str(tmp_path / "frames"), "--out", str(out), "--poses", str(poses),
-                               "--fps", "30", "--no-progress"])
+                               "--fps", "30", "--no-progress", *bands])
     assert rc == 0, err
     twin = read_twin(out)
     assert twin["frame"] == "north-up" and twin["layout"]["georeferenced"]

@@ -42,7 +42,7 @@ def test_every_option_lands_in_its_field(tmp_path: Path) -> None:
                        "--outbox", "ob", "--flush-timeout-s", "0", "--pace-fps", "12.5", "--latency-ms", "250",
                        "--max-yaw-rate-deg-s", "30", "--max-frames", "7", "--tag-height-m", "2",
                        "--tag-size-m", "0.3", "--tau-m", "0.5", "--id-pattern", "^X", "--hfov-deg", "60",
-                       "--readout-ms", "30", "--ring-threshold-sides", "1.6")
+                       "--readout-ms", "30", "--ring-threshold-sides", "1.6", "--scan-bands", "3")
     assert config.output == OutputConfig(out, snapshot_s=2.0, fresh=True)
     assert config.video == VideoConfig(source="rtsp://u:p@cam/1", pace_fps=12.5, latency_s=0.25,
                                        estimate_latency=False, max_yaw_rate_deg_s=30.0,
@@ -51,8 +51,8 @@ def test_every_option_lands_in_its_field(tmp_path: Path) -> None:
     assert config.upload == UploadConfig(url="https://w.example/twins", token_file=Path("tok"),
                                          outbox_dir=Path("ob"), flush_timeout_s=0.0)
     assert config.core == CoreConfig(tag_size_m=0.3, tag_height_m=2.0, tau_m=0.5, id_pattern="^X", hfov_deg=60.0,
-                                     readout_s=0.03, ring_threshold_sides=1.6)
-    assert config.core.pipeline().readout_s == 0.03
+                                     readout_s=0.03, ring_threshold_sides=1.6, scan_bands=3)
+    assert config.core.pipeline().readout_s == 0.03 and config.core.pipeline().scan_bands == 3
     assert config.core.pipeline().rings.threshold_sides == 1.6
     assert config.flight_log_path == Path("fl.jsonl") and config.outbox_dir == Path("ob")
     assert "u:p" not in repr(config)  # a stream URL's credentials stay out of logs
@@ -98,6 +98,7 @@ def test_a_value_out_of_its_domain_is_refused_when_the_config_is_made(make, mess
     (["--tau-px", "0"], "tau_px must be positive"),
     (["--readout-ms", "-3"], "rolling shutter readout must be 0 to 1000 ms"),
     (["--ring-threshold-sides", "inf"], "ring threshold must be a positive number"),
+    (["--scan-bands", "-2"], "scan bands must be a whole number"),
 ])
 def test_bad_options_are_one_line_and_exit_2_before_anything_is_opened(tmp_path: Path, capsys, argv, message) -> None:
     out = tmp_path / "sub" / "twin.json"
