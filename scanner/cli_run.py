@@ -109,7 +109,7 @@ def add_scan_bands_option(p: argparse.ArgumentParser) -> None:
                    help="decode each frame in full only in one of N bands across its longer side, in turn, and "
                         "along the edges the view moves towards, and read the tags already found where their "
                         "motion puts them (default 1: the whole frame every frame). A tag put down mid-view is "
-                        "found within N frames and one lost to blur or glare is read less often; 4 took 40 %% "
+                        "found within N frames and one lost to blur or glare is read less often; 4 took about 40 %% "
                         "less time a frame on sparse tags and none on dense ones: see docs/scanner.md")
 
 
