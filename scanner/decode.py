@@ -419,18 +419,21 @@ def grown_box(box: Box, share: float, shape: tuple[int, ...]) -> Box:
     return max(0, x0 - g), max(0, y0 - g), min(shape[1], x1 + g), min(shape[0], y1 + g)
 
 
-def decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], pass_name: str,
-                 as_candidates: bool = False, half: np.ndarray | None = None) -> list[FoundCode]:
-    """Valid codes in `boxes` of `gray` (e.g. where tracked tags should be): each box as one
-    full-resolution view; `as_candidates`, as `find_tags` reads its candidate boxes (on the
-    2× copy `half` first where given, a grown box and the global binariser where a symbol
-    is located but not read). One code per payload."""
+def decode_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], pass_name: str) -> list[FoundCode]:
+    """Valid codes in full-resolution views of `gray` (e.g. where tracked tags should be)."""
+    out = []
+    for x0, y0, x1, y1 in boxes:
+        out += [FoundCode(c.text, _shift(c.corners_px, x0, y0), pass_name, c.modules)
+                for c in decoder.decode(gray[y0:y1, x0:x1]) if c.valid]
+    return out
+
+
+def decode_candidate_boxes(gray: np.ndarray, decoder: Decoder, boxes: Sequence[Box], pass_name: str,
+                           half: np.ndarray | None = None) -> list[FoundCode]:
+    """Valid codes in `boxes` of `gray`, each read as `find_tags` reads its candidate boxes
+    (on the 2× copy `half` first where given, a grown box and the global binariser where a
+    symbol is located but not read). One code per payload."""
     out: list[FoundCode] = []
-    if not as_candidates:
-        for x0, y0, x1, y1 in boxes:
-            out += [FoundCode(c.text, _shift(c.corners_px, x0, y0), pass_name, c.modules)
-                    for c in decoder.decode(gray[y0:y1, x0:x1]) if c.valid]
-        return out
 
     def absorb(codes: list[RawCode], _scale: float, _pass_name: str) -> None:
         seen = {f.text for f in out}
@@ -520,22 +523,29 @@ def find_tags(gray: np.ndarray, decoder: Decoder, config: DecodeConfig = DecodeC
     return found, passes
 
 
-def find_tags_in(gray: np.ndarray, decoder: Decoder, region: Box, config: DecodeConfig = DecodeConfig(),
+def find_tags_in(gray: np.ndarray, decoder: Decoder, regions: Sequence[Box], config: DecodeConfig = DecodeConfig(),
                  module_px_hint: float | None = None, small: np.ndarray | None = None,
                  quarter: np.ndarray | None = None) -> tuple[list[FoundCode], list[str]]:
-    """`find_tags` on the part `region` (x0, y0, x1, y1) of `gray`, read as the whole frame
-    would be (the same mode and scale), corners in `gray`'s pixels.
+    """`find_tags` on each part (x0, y0, x1, y1) of `gray` in `regions`, read as the whole
+    frame would be (the same mode and scale), corners in `gray`'s pixels; a symbol read in
+    two overlapping regions is kept once, and each pass is named once.
 
     `small` and `quarter` are the whole frame's 1/2 and 1/4 copies; their parts are used
-    where the region's corner falls on their pixels (x0 and y0 multiples of 4), else the
+    where a region's corner falls on their pixels (x0 and y0 multiples of 4), else the
     region's own copies are made."""
-    x0, y0, x1, y1 = region
-    aligned = x0 % 4 == 0 and y0 % 4 == 0
-    part_small = small[y0 // 2:y1 // 2, x0 // 2:x1 // 2] if small is not None and aligned else None
-    part_quarter = quarter[y0 // 4:y1 // 4, x0 // 4:x1 // 4] if quarter is not None and aligned else None
-    found, passes = find_tags(gray[y0:y1, x0:x1], decoder, config, module_px_hint, part_small, part_quarter,
-                              gray.shape[1])
-    return [replace(f, corners_px=_shift(f.corners_px, x0, y0)) for f in found], passes
+    found: list[FoundCode] = []
+    passes: list[str] = []
+    for x0, y0, x1, y1 in regions:
+        aligned = x0 % 4 == 0 and y0 % 4 == 0
+        part_small = small[y0 // 2:y1 // 2, x0 // 2:x1 // 2] if small is not None and aligned else None
+        part_quarter = quarter[y0 // 4:y1 // 4, x0 // 4:x1 // 4] if quarter is not None and aligned else None
+        codes, names = find_tags(gray[y0:y1, x0:x1], decoder, config, module_px_hint, part_small, part_quarter,
+                                 gray.shape[1])
+        for code in (replace(f, corners_px=_shift(f.corners_px, x0, y0)) for f in codes):
+            if not _near_any(_centre(code.corners_px), found, 0.5 * _side_px(code.corners_px)):
+                found.append(code)
+        passes += [n for n in names if n not in passes]
+    return found, passes
 
 
 def _finder_centres(code: RawCode) -> list[Point]:

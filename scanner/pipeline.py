@@ -41,6 +41,7 @@ from scanner.decode import (
     FoundCode,
     ZxingDecoder,
     decode_boxes,
+    decode_candidate_boxes,
     decode_factor,
     downscaled,
     factor_ok,
@@ -310,12 +311,9 @@ class Pipeline:
         else:
             # A band without tags is common: only a frame where neither the regions nor tracking
             # read anything gets the whole-frame passes.
-            codes, passes = [], ["band"]
-            for region in regions:
-                more, names = find_tags_in(gray, self.decoder, region, replace(whole, full_res_if_empty=False),
-                                           self.module_px_hint, small, quarter)
-                codes += [c for c in more if not _read_before(c, codes)]
-                passes += [n for n in names if n not in passes]
+            codes, passes = find_tags_in(gray, self.decoder, regions, replace(whole, full_res_if_empty=False),
+                                         self.module_px_hint, small, quarter)
+            passes = ["band", *passes]
         if cfg.decode.track and self.tracks:
             codes, passes = self._tracked(gray, codes, passes, small)
         if regions is not None and not codes:
@@ -389,7 +387,7 @@ class Pipeline:
             self.module_px_hint = min_module_px
         self._motion_px = frame_motion_px(self.tracks, {d.id: d.tag.center_px for d in raw})
         read = tuple(Track(d.id, d.tag.center_px, d.tag.side_px) for d in raw)
-        self.tracks = coasted(self.tracks, read, self._motion_px, cfg.scan_bands, w, h) if cfg.scan_bands > 1 else read
+        self.tracks = coasted(self.tracks, read, self._motion_px, cfg.scan_bands, w, h)  # one band: none coast
         return result
 
     def _search_regions(self, width_px: int, height_px: int) -> list[Box] | None:
@@ -543,18 +541,17 @@ class Pipeline:
                                 self._motion_px if banded else None)
         if not boxes:
             return codes, passes
-        half = small if banded and factor_ok(small, gray.shape[1], self.module_px_hint) else None
+        where = [b for _, b in boxes]
+        if banded:
+            half = small if factor_ok(small, gray.shape[1], self.module_px_hint) else None
+            read = decode_candidate_boxes(gray, self.decoder, where, "track", half)
+        else:
+            read = decode_boxes(gray, self.decoder, where, "track")
         extra: dict[str, FoundCode] = {}
-        for code in decode_boxes(gray, self.decoder, [b for _, b in boxes], "track", banded, half):
+        for code in read:
             if code.text not in current:
                 extra.setdefault(code.text, code)
         return codes + list(extra.values()), passes + ["track"]
-
-
-def _read_before(code: FoundCode, codes: Sequence[FoundCode]) -> bool:
-    """Whether `codes` hold `code`'s symbol already (its payload within half a side of it)."""
-    centre, side = tag_geometry(code.corners_px)
-    return any(c.text == code.text and math.dist(centre, tag_geometry(c.corners_px)[0]) < 0.5 * side for c in codes)
 
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)

@@ -95,7 +95,7 @@ def test_find_tags_in_a_region_gives_frame_corners(region) -> None:
     quarter = downscaled(small, 2)
     whole = {c.text: c.corners_px for c in find_tags(img, ZxingDecoder(), DecodeConfig(refine=False),
                                                       5.0, small, quarter)[0]}
-    part, _ = find_tags_in(img, ZxingDecoder(), region, DecodeConfig(refine=False), 5.0, small, quarter)
+    part, _ = find_tags_in(img, ZxingDecoder(), [region], DecodeConfig(refine=False), 5.0, small, quarter)
     inside = {t for t, (x, y) in truth.items() if region[0] + 150 < x < region[2] - 150}
     assert {c.text for c in part} == inside and len(inside) == 3
     for c in part:
@@ -108,7 +108,7 @@ def test_a_narrow_region_is_read_as_its_frame_would_be() -> None:
     resolution)."""
     img, truth = _frame(0, faint=False)
     small = downscaled(img, 2)
-    part, passes = find_tags_in(img, ZxingDecoder(), (2400, 0, 3400, 2160), DecodeConfig(refine=False), 5.0, small,
+    part, passes = find_tags_in(img, ZxingDecoder(), [(2400, 0, 3400, 2160)], DecodeConfig(refine=False), 5.0, small,
                                 downscaled(small, 2))
     assert {c.text for c in part} == {"SB-T2", "SB-T3"} and "roi-half" in passes and "full" not in passes
     _, alone = find_tags(np.ascontiguousarray(img[:, 2400:3400]), ZxingDecoder(), DecodeConfig(refine=False), 5.0)
